@@ -11,3 +11,24 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"
+
+from .disc import (  # noqa: E402
+    DiscPhysics,
+    DiscProfile,
+    SolverSettings,
+    disc_mass,
+    fragmentation_radius,
+    fragments,
+    mass_ratio,
+    max_mdot,
+    min_t_irr_to_stop_fragmentation,
+    solve_disc,
+    solve_disc_cgs,
+    spiral_amplitude,
+)
+
+__all__ = [
+    "DiscPhysics", "DiscProfile", "SolverSettings", "disc_mass", "fragmentation_radius", "fragments",
+    "mass_ratio", "max_mdot", "min_t_irr_to_stop_fragmentation", "solve_disc", "solve_disc_cgs",
+    "spiral_amplitude",
+]

@@ -1,14 +1,48 @@
-"""The quasi-steady Q = 2 self-gravitating disc (Hall et al. 2016 §2.1; Clarke 2009).
+"""The quasi-steady Q = 2 self-gravitating disc (Hall et al. 2016 §2.1; Clarke 2009;
+Forgan & Rice 2011), solved per radius, vectorised over radii and parameter batches.
 
-(Solver under construction: this module currently defines the result type.)
+At radius r with Omega = (G M*/r^3)^(1/2) the unknown is the midplane temperature T (equivalently
+Sigma, since imposing Toomre Q fixes Sigma(T) monotonically):
+
+    cs^2 = gamma k T / (mu m_H)                    adiabatic sound speed (EoS gives gamma, mu)
+    Sigma = cs Omega / (pi G Q)                    Toomre Q imposed (Q = 2)
+    h = cs/Omega,  h_sg = cs^2/(pi G Sigma) = Q h  self-gravitating (sech^2) scale height
+    rho0 = Sigma / (2 h_sg)                        midplane of rho0 sech^2(z/h_sg): integrates to Sigma
+    kappa = kappa_BL94(rho0, T)                    Bell & Lin (1994) Rosseland mean
+    tau  = kappa Sigma / 2     ('physical': midplane to surface)
+           kappa Sigma         ('hall2016')
+    Lambda = 8 sigma (T^4 - T_irr^4) / (3 tau + 1/tau)   ('physical'; both faces; -> 8 sigma T^4 tau thin)
+           = sigma (T^4 - T_irr^4) / (tau + 1/tau)       ('hall2016', the published code)
+    t_cool = Sigma cs^2 / (gamma (gamma-1) Lambda)       ('physical': thermal energy per area / Lambda)
+           = cs^2 / (gamma (gamma-1) Lambda)             ('hall2016': no Sigma, dimensionally [s cm^2 g^-1])
+    beta = t_cool Omega;  alpha_grav = 4 / (9 gamma (gamma-1) beta)    (Gammie 2001)
+    alpha = alpha_grav + alpha_visc   (hall2016: max(alpha_grav + alpha_visc, 0.01))
+    Mdot(T) = 3 pi alpha cs^2 Sigma / Omega
+
+The solution is the largest-Sigma (largest-T) root of ln Mdot(T) = ln Mdot_imposed: a
+bracketing scan on a ln T grid (with the Bell & Lin regime boundaries added as nodes, since
+rho0 = Omega^2/(2 pi G Q^2) does not depend on T at fixed r) from the top down, then
+bisection. Where no root exists above T_irr the disc is irradiation-dominated: alpha_grav = 0,
+cs set by T_irr, Sigma = Mdot Omega / (3 pi alpha_visc cs^2), Q > Q_target. Where alpha exceeds
+alpha_crit the disc fragments; it is truncated at the first fragmenting radius (Sigma = 0
+outside), as in Hall et al. (2016). Gradients through the root by implicit differentiation
+(``jax.custom_jvp``): dT*/dtheta = -(dF/dtheta)/(dF/dT).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from . import constants as const
+from . import units as _units
+from .bell_lin_opacity import log_crossing_temperatures, log_opacity, regime_index
+from .eos import EquationOfState
 
 # --- per-radius status codes (DiscProfile.status) ---
 STATUS_OK = 0  # self-gravitating, Q = Q_target, alpha <= alpha_crit
@@ -100,3 +134,527 @@ class DiscProfile:
 def spiral_amplitude(profile: DiscProfile) -> jax.Array:
     """Relative spiral amplitude <dSigma>/Sigma = alpha_grav^(1/2) (Cossins et al. 2009; Hall et al. 2016 Eq. 6)."""
     return jnp.sqrt(jnp.maximum(profile.alpha_grav, 0.0))
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscPhysics:
+    """Static model choices (they change the compiled program). Presets: ``physical()``, ``hall2016()``.
+
+    cooling: 'physical' (dimensionally correct t_cool, tau = kappa Sigma/2, 8 sigma/(3 tau + 1/tau))
+             or 'hall2016' (the published code's beta, tau = kappa Sigma, sigma/(tau + 1/tau)).
+    alpha_floor: alpha = max(alpha_grav + alpha_visc, alpha_floor).
+    fragmentation_alpha: 'grav' (alpha_grav > alpha_crit) or 'total' (alpha > alpha_crit).
+    opacity_smooth_width: 0 for the piecewise Bell & Lin law, > 0 for a smooth join (in ln T).
+    """
+
+    name: str = "physical"
+    cooling: str = "physical"
+    eos: EquationOfState = EquationOfState.h2he()
+    q_toomre: float = 2.0
+    alpha_crit: float = 0.1
+    alpha_floor: float = 0.0
+    fragmentation_alpha: str = "grav"
+    opacity_smooth_width: float = 0.0
+
+    def __post_init__(self):
+        if self.cooling not in ("physical", "hall2016"):
+            raise ValueError(f"cooling must be 'physical' or 'hall2016', got {self.cooling!r}")
+        if self.fragmentation_alpha not in ("grav", "total"):
+            raise ValueError("fragmentation_alpha must be 'grav' or 'total'")
+        if not self.q_toomre > 0 or not self.alpha_crit > 0:
+            raise ValueError("q_toomre and alpha_crit must be positive")
+
+    @classmethod
+    def physical(cls, **kw) -> "DiscPhysics":
+        """Dimensionally correct cooling time, H2+He EoS; fragmentation where alpha_grav > 0.1."""
+        return cls(**{"name": "physical", **kw})
+
+    @classmethod
+    def hall2016(cls, **kw) -> "DiscPhysics":
+        """The published method (Forgan's grid code / TORUS 'cassandra' geometry used by Hall et al. 2016):
+        beta without the factor Sigma, tau = kappa Sigma, Lambda = sigma dT^4/(tau + 1/tau), mu = 2.38,
+        gamma = 5/3, alpha = max(alpha_grav + 0.01, 0.01), fragmentation where the total alpha > 0.1."""
+        base = dict(
+            name="hall2016", cooling="hall2016", eos=EquationOfState.ideal(5.0 / 3.0, 2.38),
+            alpha_floor=0.01, fragmentation_alpha="total",
+        )
+        return cls(**{**base, **kw})
+
+    @classmethod
+    def from_name(cls, name: str) -> "DiscPhysics":
+        if name == "physical":
+            return cls.physical()
+        if name == "hall2016":
+            return cls.hall2016()
+        raise ValueError(f"preset must be 'physical' or 'hall2016', got {name!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverSettings:
+    """Static root-finder settings: ln T bracketing grid of n_grid nodes on [t_min, t_max] K
+    (plus the 7 opacity-regime boundaries), then n_bisect Illinois (safeguarded regula falsi) steps."""
+
+    n_grid: int = 64
+    n_bisect: int = 12
+    t_min: float = 1.0
+    t_max: float = 1.0e6
+
+    def __post_init__(self):
+        if self.n_grid < 2 or self.n_bisect < 0 or not (0 < self.t_min < self.t_max):
+            raise ValueError("SolverSettings needs n_grid >= 2, n_bisect >= 0, 0 < t_min < t_max")
+
+
+# ---------------------------------------------------------------------------------------------
+# Local physics at one radius (all scalar kernels; vmapped by the callers)
+# ---------------------------------------------------------------------------------------------
+
+
+def _local_state(ln_t, ln_omega, t_irr, alpha_visc, physics: DiscPhysics):
+    """Every per-radius quantity for a trial ln T (Q imposed), in cgs. Returns a dict."""
+    q = physics.q_toomre
+    temperature = jnp.exp(ln_t)
+    gamma, mu = physics.eos.gamma_mu(ln_t)
+    ln_cs2 = jnp.log(gamma * const.K_B / (mu * const.M_H)) + ln_t
+    omega = jnp.exp(ln_omega)
+    ln_sigma = 0.5 * ln_cs2 + ln_omega - math.log(q * math.pi * const.G)  # Sigma = cs Omega/(pi G Q)
+    # rho0 = Sigma/(2 h_sg) = pi G Sigma^2/(2 cs^2) = Omega^2/(2 pi G Q^2)
+    ln_rho0 = 2.0 * ln_omega - math.log(2.0 * math.pi * const.G * q * q)
+    ln_kappa = log_opacity(ln_rho0, ln_t, smooth_width=physics.opacity_smooth_width)
+    tau_factor = 0.5 if physics.cooling == "physical" else 1.0
+    ln_tau = ln_kappa + ln_sigma + math.log(tau_factor)
+    tau = jnp.exp(ln_tau)
+    d_t4 = temperature**4 - t_irr**4
+    if physics.cooling == "physical":
+        cooling = 8.0 * const.SIGMA_SB * d_t4 / (3.0 * tau + 1.0 / tau)
+        t_cool = jnp.exp(ln_sigma + ln_cs2) / (gamma * (gamma - 1.0) * cooling)
+    else:
+        cooling = const.SIGMA_SB * d_t4 / (tau + 1.0 / tau)
+        t_cool = jnp.exp(ln_cs2) / (gamma * (gamma - 1.0) * cooling)
+    beta = t_cool * omega
+    alpha_grav = 4.0 / (9.0 * gamma * (gamma - 1.0) * beta)
+    alpha = jnp.maximum(alpha_grav + alpha_visc, physics.alpha_floor)
+    ln_mdot = math.log(3.0 * math.pi) + jnp.log(alpha) + ln_cs2 + ln_sigma - ln_omega
+    return dict(
+        temperature=temperature, gamma=gamma, mu=mu, cs=jnp.exp(0.5 * ln_cs2), sigma=jnp.exp(ln_sigma),
+        rho0=jnp.exp(ln_rho0), kappa=jnp.exp(ln_kappa), tau=tau, cooling=cooling, t_cool=t_cool,
+        beta=beta, alpha_grav=alpha_grav, alpha=alpha, ln_mdot=ln_mdot, omega=omega,
+        ln_rho0=ln_rho0,
+    )
+
+
+def _ln_mdot_residual(ln_t, theta, physics: DiscPhysics):
+    """F(ln T) = ln Mdot(T) - ln Mdot_imposed; theta = (ln_omega, ln_mdot, t_irr, alpha_visc)."""
+    ln_omega, ln_mdot, t_irr, alpha_visc = theta
+    return _local_state(ln_t, ln_omega, t_irr, alpha_visc, physics)["ln_mdot"] - ln_mdot
+
+
+def _search_bounds(theta, settings: SolverSettings):
+    ln_omega, ln_mdot, t_irr, alpha_visc = theta
+    lo = jnp.log(jnp.maximum(t_irr * (1.0 + 1e-9), settings.t_min))
+    hi = jnp.full_like(lo, math.log(settings.t_max))
+    return lo, hi
+
+
+def _residual_kernel(theta, physics: DiscPhysics):
+    """F(ln T) specialised to one radius: everything that does not depend on T is computed once.
+
+    Same mathematics as ``_ln_mdot_residual`` (tested to agree), with 4 transcendental
+    functions per evaluation: ln kappa is linear in ln T within a regime and the regime
+    boundaries are fixed at fixed r because rho0 = Omega^2/(2 pi G Q^2).
+    For 'physical' cooling Mdot_grav = 3 pi alpha_grav cs^2 Sigma/Omega = 4 pi Lambda/(3 Omega^2).
+    """
+    from .bell_lin_opacity import LN_KAPPA0, RHO_EXP, T_EXP
+
+    ln_omega, ln_mdot, t_irr, alpha_visc = theta
+    q = physics.q_toomre
+    ln_rho0 = 2.0 * ln_omega - math.log(2.0 * math.pi * const.G * q * q)
+    bounds = log_crossing_temperatures(ln_rho0)  # (7,)
+    off = jnp.asarray(LN_KAPPA0) + jnp.asarray(RHO_EXP) * ln_rho0  # ln kappa_i = off_i + b_i ln T
+    d_off = off[1:] - off[:-1]
+    d_b = jnp.asarray(T_EXP[1:] - T_EXP[:-1])
+    width = physics.opacity_smooth_width
+    ln_sig0 = ln_omega - math.log(q * math.pi * const.G)  # ln Sigma = ln cs + ln_sig0
+    omega = jnp.exp(ln_omega)
+    t_irr4 = t_irr**4
+    if physics.cooling == "physical":
+        tau_fac, lam_fac, thick = 0.5, 8.0 * const.SIGMA_SB, 3.0
+    else:
+        tau_fac, lam_fac, thick = 1.0, const.SIGMA_SB, 1.0
+    ln_tau0 = ln_sig0 + math.log(tau_fac)
+    eos = physics.eos
+
+    def ln_cs2_of(x):
+        g, mu = eos.gamma_mu(x)
+        if eos.kind == "ideal":
+            return math.log(eos.gamma * const.K_B / (eos.mu * const.M_H)) + x
+        return jnp.log(g * (const.K_B / const.M_H) / mu) + x
+
+    def f(x):
+        ln_cs2 = ln_cs2_of(x)
+        if width == 0.0:
+            steps = jnp.where(x >= bounds, 1.0, 0.0)
+        else:
+            steps = jax.nn.sigmoid((x - bounds) / width)
+        ln_kappa = off[0] + T_EXP[0] * x + jnp.sum(steps * (d_off + d_b * x))
+        tau = jnp.exp(ln_kappa + 0.5 * ln_cs2 + ln_tau0)
+        lam = lam_fac * (jnp.exp(4.0 * x) - t_irr4) / (thick * tau + 1.0 / tau)
+        cs2_sigma_over_omega = jnp.exp(1.5 * ln_cs2 + ln_sig0 - ln_omega)  # cs^2 Sigma / Omega
+        if physics.cooling == "physical" and physics.alpha_floor == 0.0:
+            mdot = (4.0 * math.pi / 3.0) * lam / (omega * omega) + 3.0 * math.pi * alpha_visc * cs2_sigma_over_omega
+        else:
+            if physics.cooling == "physical":
+                alpha_g = 4.0 * lam / (9.0 * omega) / (cs2_sigma_over_omega * omega * omega)
+            else:  # hall2016: alpha_grav = 4 Lambda / (9 cs^2 Omega)
+                alpha_g = 4.0 * lam / (9.0 * omega) / jnp.exp(ln_cs2)
+            alpha = jnp.maximum(alpha_g + alpha_visc, physics.alpha_floor)
+            mdot = 3.0 * math.pi * alpha * cs2_sigma_over_omega
+        return jnp.log(mdot) - ln_mdot
+
+    return f, bounds
+
+
+def _bracket_and_refine(theta, physics: DiscPhysics, settings: SolverSettings):
+    """Largest root of F on [lo, hi] at one radius. Returns (ln T*, code) with code 0 = root,
+    1 = no root with F > 0 on the whole range (Mdot too small: irradiated / too cold),
+    2 = F < 0 at the top of the range (Mdot too large).
+
+    Bracketing: F on n_grid uniform ln T nodes plus the 7 regime boundaries (F is smooth between
+    consecutive nodes, so the refinement never straddles a kink), top-most sign change F < 0 <= F;
+    F(hi) < 0 -> code 2 even if F changes sign lower down (Mdot is beyond the search range).
+    refinement: n_bisect steps of the Illinois (modified regula falsi) method, which keeps the
+    bracket and converges superlinearly on smooth F.
+    """
+    lo, hi = _search_bounds(theta, settings)
+    f, bounds = _residual_kernel(theta, physics)
+    # Sample nodes need no sorting: the top-most sign change F(x_i) < 0 <= F(x_i+1) over the
+    # sorted samples is [x_neg, x_next] with x_neg the largest sample where F < 0 and x_next the
+    # smallest sample above it (where F >= 0 by construction).
+    nodes = jnp.concatenate([lo + (hi - lo) * jnp.linspace(0.0, 1.0, settings.n_grid), jnp.clip(bounds, lo, hi)])
+    fn = jax.vmap(f)(nodes)
+    neg = fn < 0.0
+    a = jnp.max(jnp.where(neg, nodes, -jnp.inf))
+    above = nodes > a
+    b = jnp.min(jnp.where(above, nodes, jnp.inf))
+    found = jnp.any(neg) & jnp.any(above)
+    code = jnp.where(found, 0, jnp.where(jnp.any(neg), 2, 1))
+    a = jnp.where(found, a, lo)
+    b = jnp.where(found, b, hi)
+    fa = jnp.max(jnp.where(nodes == a, fn, -jnp.inf))
+    fb = jnp.min(jnp.where(nodes == b, fn, jnp.inf))
+    fa = jnp.where(found, fa, -1.0)
+    fb = jnp.where(found, fb, 1.0)
+
+    def body(_, st):
+        a, b, fa, fb, side = st
+        den = fb - fa
+        m = jnp.where(den > 0, a - fa * (b - a) / jnp.where(den > 0, den, 1.0), 0.5 * (a + b))
+        m = jnp.clip(m, a, b)
+        fm = f(m)
+        left = fm < 0.0  # root in [m, b]
+        # Illinois: halve the retained end's value when the same end is kept twice
+        fa_new = jnp.where(left, fm, jnp.where(side == -1, 0.5 * fa, fa))
+        fb_new = jnp.where(left, jnp.where(side == 1, 0.5 * fb, fb), fm)
+        return (jnp.where(left, m, a), jnp.where(left, b, m), fa_new, fb_new,
+                jnp.where(left, 1, -1))
+
+    a, b, fa, fb, _ = jax.lax.fori_loop(0, settings.n_bisect, body, (a, b, fa, fb, 0))
+    x = jnp.where(jnp.abs(fa) < jnp.abs(fb), a, b)
+    return jnp.where(found, x, lo), code
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1, 2))
+def _sg_root(theta, physics, settings):
+    x, code = _bracket_and_refine(theta, physics, settings)
+    return x, code.astype(x.dtype)
+
+
+@_sg_root.defjvp
+def _sg_root_jvp(physics, settings, primals, tangents):
+    (theta,), (dtheta,) = primals, tangents
+    x, code = _sg_root(theta, physics, settings)
+    resid = lambda xx, th: _ln_mdot_residual(xx, th, physics)  # noqa: E731
+    f_x = jax.grad(resid, argnums=0)(x, theta)
+    _, f_theta_dot = jax.jvp(lambda th: resid(x, th), (theta,), (dtheta,))
+    ok = (code == 0) & (f_x != 0)
+    dx = jnp.where(ok, -f_theta_dot / jnp.where(ok, f_x, 1.0), 0.0)
+    return (x, code), (dx, jnp.zeros_like(code))
+
+
+def _solve_radius(ln_r, ln_mstar, ln_mdot, t_irr, alpha_visc, physics, settings):
+    """One radius: returns a dict of DiscProfile fields (before fragmentation truncation)."""
+    ln_omega = 0.5 * (math.log(const.G) + ln_mstar - 3.0 * ln_r)
+    theta = (ln_omega, ln_mdot, t_irr, alpha_visc)
+    x, code = _sg_root(theta, physics, settings)
+    st = _local_state(x, ln_omega, t_irr, alpha_visc, physics)
+    q = physics.q_toomre
+    # --- irradiation-dominated branch: alpha_grav = 0, cs from T_irr, Sigma from Mdot ---
+    t_irr_safe = jnp.maximum(t_irr, settings.t_min)
+    ln_t_irr = jnp.log(t_irr_safe)
+    g_i, mu_i = physics.eos.gamma_mu(ln_t_irr)
+    cs2_i = g_i * const.K_B * t_irr_safe / (mu_i * const.M_H)
+    alpha_i = jnp.maximum(alpha_visc, physics.alpha_floor)
+    omega = jnp.exp(ln_omega)
+    mdot = jnp.exp(ln_mdot)
+    sigma_i = mdot * omega / (3.0 * math.pi * jnp.maximum(alpha_i, 1e-300) * cs2_i)
+    h_sg_i = cs2_i / (math.pi * const.G * sigma_i)
+    rho0_i = sigma_i / (2.0 * h_sg_i)
+    ln_rho0_i = jnp.log(rho0_i)
+    kappa_i = jnp.exp(log_opacity(ln_rho0_i, ln_t_irr, smooth_width=physics.opacity_smooth_width))
+    tau_i = kappa_i * sigma_i * (0.5 if physics.cooling == "physical" else 1.0)
+    irradiated = (code == 1) & (t_irr >= settings.t_min) & (alpha_i > 0)
+    ok = code == 0
+    zero = jnp.zeros_like(x)
+
+    def pick(sg, irr):
+        return jnp.where(ok, sg, jnp.where(irradiated, irr, zero))
+
+    cs = pick(st["cs"], jnp.sqrt(cs2_i))
+    sigma = pick(st["sigma"], sigma_i)
+    out = dict(
+        omega=omega,
+        sigma=sigma,
+        cs=cs,
+        temperature=pick(st["temperature"], t_irr_safe),
+        gamma=pick(st["gamma"], g_i),
+        mu=pick(st["mu"], mu_i),
+        h=cs / omega,
+        h_sg=pick(st["cs"] ** 2 / (math.pi * const.G * st["sigma"]), h_sg_i),
+        rho0=pick(st["rho0"], rho0_i),
+        kappa=pick(st["kappa"], kappa_i),
+        tau=pick(st["tau"], tau_i),
+        cooling=pick(st["cooling"], zero),  # no net cooling at T = T_irr
+        t_cool=pick(st["t_cool"], zero),
+        beta=pick(st["beta"], zero),
+        alpha_grav=pick(st["alpha_grav"], zero),
+        alpha=pick(st["alpha"], alpha_i),
+        toomre_q=jnp.where(ok, q, jnp.where(irradiated, cs * omega / (math.pi * const.G * jnp.maximum(sigma, 1e-300)), zero)),
+        regime=jnp.where(ok | irradiated, regime_index(jnp.where(ok, st["ln_rho0"], ln_rho0_i), jnp.where(ok, x, ln_t_irr)), 0),
+        status=jnp.where(ok, STATUS_OK, jnp.where(irradiated, STATUS_IRRADIATED, STATUS_NO_ROOT)).astype(jnp.int32),
+    )
+    return out
+
+
+def _truncate_at_fragmentation(fields, alpha_crit_alpha):
+    """Status FRAGMENTING at the first radius with alpha > alpha_crit, TRUNCATED (all zero) beyond."""
+    status = fields["status"]
+    frag = (alpha_crit_alpha) & ((status == STATUS_OK) | (status == STATUS_IRRADIATED))
+    n_before = jnp.cumsum(frag.astype(jnp.int32), axis=-1) - frag.astype(jnp.int32)
+    first = frag & (n_before == 0)
+    beyond = n_before > 0
+    out = {}
+    for k, v in fields.items():
+        if k in ("omega",):
+            out[k] = v
+        elif k == "status":
+            out[k] = jnp.where(beyond, STATUS_TRUNCATED, jnp.where(first, STATUS_FRAGMENTING, v)).astype(jnp.int32)
+        else:
+            out[k] = jnp.where(beyond, jnp.zeros_like(v), v)
+    return out
+
+
+@functools.partial(jax.jit, static_argnames=("physics", "settings", "n_radii"))
+def _solve_batch(mdot, mstar, t_irr, alpha_visc, r_in, r_out, *, physics, settings, n_radii):
+    """Flattened batch (B,) of cgs parameters -> dict of (B, n_radii) fields."""
+    s = jnp.linspace(0.0, 1.0, n_radii)
+    ln_r = jnp.log(r_in)[:, None] + s[None, :] * (jnp.log(r_out) - jnp.log(r_in))[:, None]
+
+    def one_disc(ln_r_d, mstar_d, mdot_d, t_irr_d, av_d):
+        return jax.vmap(
+            lambda lr: _solve_radius(lr, jnp.log(mstar_d), jnp.log(mdot_d), t_irr_d, av_d, physics, settings)
+        )(ln_r_d)
+
+    # vmap within chunks of ~2^15 radius-solves, sequential over chunks: bounded memory for big grids
+    chunk = max(1, 2**15 // n_radii)
+    if mdot.shape[0] <= chunk:
+        fields = jax.vmap(one_disc)(ln_r, mstar, mdot, t_irr, alpha_visc)
+    else:
+        fields = jax.lax.map(lambda a: one_disc(*a), (ln_r, mstar, mdot, t_irr, alpha_visc), batch_size=chunk)
+    a_frag = fields["alpha_grav"] if physics.fragmentation_alpha == "grav" else fields["alpha"]
+    fields = _truncate_at_fragmentation(fields, a_frag > physics.alpha_crit)
+    fields["r"] = jnp.exp(ln_r)
+    return fields
+
+
+# ---------------------------------------------------------------------------------------------
+# Public API
+# ---------------------------------------------------------------------------------------------
+
+DEFAULT_R_IN_AU = 1.0
+
+
+def _boundary_params(mdot, r_out, mstar, t_irr, r_in, alpha_visc):
+    """Convert and validate public inputs (floats in Msun/yr, au, Msun, K or Quantities) -> cgs arrays."""
+    import astropy.units as u
+
+    mdot_v = _units.validate_positive(_units.to_value(mdot, u.Msun / u.yr, "mdot"), "mdot")
+    r_out_v = _units.validate_positive(_units.to_value(r_out, u.au, "r_out"), "r_out")
+    r_in_v = _units.validate_positive(_units.to_value(r_in, u.au, "r_in"), "r_in")
+    mstar_v = _units.validate_positive(_units.to_value(mstar, u.Msun, "mstar"), "mstar")
+    t_irr_v = _units.validate_nonnegative(_units.to_value(t_irr, u.K, "t_irr"), "t_irr")
+    av_v = _units.validate_nonnegative(_units.to_value(alpha_visc, u.dimensionless_unscaled, "alpha_visc"), "alpha_visc")
+    arrays = np.broadcast_arrays(mdot_v, r_out_v, mstar_v, t_irr_v, r_in_v, av_v)
+    if np.any(arrays[1] <= arrays[4]):
+        raise ValueError("r_out must be larger than r_in")
+    return arrays
+
+
+def solve_disc(
+    mdot,
+    r_out,
+    *,
+    mstar=1.0,
+    t_irr=0.0,
+    r_in=DEFAULT_R_IN_AU,
+    alpha_visc=0.01,
+    preset="physical",
+    n_radii: int = 256,
+    settings: SolverSettings | None = None,
+) -> DiscProfile:
+    """Solve the steady self-gravitating disc for (broadcast arrays of) parameters.
+
+    mdot [Msun/yr], r_out, r_in [au], mstar [Msun], t_irr [K] as floats, arrays or astropy
+    Quantities; ``preset`` is 'physical', 'hall2016' or a ``DiscPhysics``. Radii are log-spaced
+    from r_in to r_out (n_radii points, both ends included). Returns a ``DiscProfile`` with
+    leading axes = the broadcast parameter shape and the radius axis last.
+    """
+    physics = preset if isinstance(preset, DiscPhysics) else DiscPhysics.from_name(preset)
+    settings = settings or SolverSettings()
+    if int(n_radii) < 2:
+        raise ValueError("n_radii must be >= 2")
+    mdot_v, r_out_v, mstar_v, t_irr_v, r_in_v, av_v = _boundary_params(mdot, r_out, mstar, t_irr, r_in, alpha_visc)
+    shape = mdot_v.shape
+    flat = lambda a, scale=1.0: jnp.asarray(a.reshape(-1) * scale)  # noqa: E731
+    fields = _solve_batch(
+        flat(mdot_v, const.MSUN_PER_YR), flat(mstar_v, const.M_SUN), flat(t_irr_v), flat(av_v),
+        flat(r_in_v, const.AU), flat(r_out_v, const.AU),
+        physics=physics, settings=settings, n_radii=int(n_radii),
+    )
+    fields = {k: v.reshape(shape + (int(n_radii),)) for k, v in fields.items()}
+    scalars = dict(
+        mdot=jnp.asarray(mdot_v * const.MSUN_PER_YR), mstar=jnp.asarray(mstar_v * const.M_SUN),
+        t_irr=jnp.asarray(t_irr_v), r_in=jnp.asarray(r_in_v * const.AU), r_out=jnp.asarray(r_out_v * const.AU),
+        alpha_visc=jnp.asarray(av_v), alpha_crit=jnp.full(shape, physics.alpha_crit),
+    )
+    return DiscProfile(**fields, **scalars)
+
+
+def disc_mass(profile: DiscProfile) -> jax.Array:
+    """Disc mass [g] = int 2 pi r Sigma dr = int 2 pi r^2 Sigma d ln r (trapezoid on the log grid)."""
+    f = 2.0 * math.pi * profile.r**2 * profile.sigma
+    d_ln_r = jnp.diff(jnp.log(profile.r), axis=-1)
+    return jnp.sum(0.5 * (f[..., 1:] + f[..., :-1]) * d_ln_r, axis=-1)
+
+
+def mass_ratio(profile: DiscProfile) -> jax.Array:
+    """q = M_disc / M*."""
+    return disc_mass(profile) / profile.mstar
+
+
+def fragments(profile: DiscProfile) -> jax.Array:
+    """True where the disc fragments somewhere inside r_out."""
+    return jnp.any(profile.status == STATUS_FRAGMENTING, axis=-1)
+
+
+def fragmentation_radius(profile: DiscProfile) -> jax.Array:
+    """Radius [cm] of the first fragmenting radius, NaN-free: 0 where the disc does not fragment."""
+    first = profile.status == STATUS_FRAGMENTING
+    return jnp.sum(jnp.where(first, profile.r, 0.0), axis=-1)
+
+
+@functools.partial(jax.jit, static_argnames=("physics", "settings", "n_radii", "n_iter", "variable"))
+def _bisect_fragmentation(lo, hi, mdot, mstar, t_irr, alpha_visc, r_in, r_out, *, physics, settings, n_radii, n_iter, variable):
+    """Bisection on the fragmentation boundary in 'ln_mdot' or 't_irr' (batch (B,)).
+
+    Invariant: the disc at `lo` and at `hi` sits on opposite sides of the boundary
+    (for ln_mdot: lo does not fragment, hi does; for t_irr: lo fragments, hi does not).
+    """
+
+    def frag_at(x):
+        if variable == "ln_mdot":
+            f = _solve_batch(jnp.exp(x), mstar, t_irr, alpha_visc, r_in, r_out, physics=physics, settings=settings, n_radii=n_radii)
+        else:
+            f = _solve_batch(mdot, mstar, x, alpha_visc, r_in, r_out, physics=physics, settings=settings, n_radii=n_radii)
+        return jnp.any(f["status"] == STATUS_FRAGMENTING, axis=-1)
+
+    frag_lo, frag_hi = frag_at(lo), frag_at(hi)
+
+    def body(_, ab):
+        a, b = ab
+        m = 0.5 * (a + b)
+        fm = frag_at(m)
+        side_a = fm == frag_lo  # m lies on lo's side
+        return jnp.where(side_a, m, a), jnp.where(side_a, b, m)
+
+    a, b = jax.lax.fori_loop(0, n_iter, body, (lo, hi))
+    return a, b, frag_lo, frag_hi
+
+
+def max_mdot(r_out, *, mstar=1.0, t_irr=0.0, r_in=DEFAULT_R_IN_AU, alpha_visc=0.01, preset="physical",
+             n_radii: int = 256, mdot_range=(1e-12, 1e-2), n_iter: int = 45, settings: SolverSettings | None = None):
+    """Largest Mdot [Msun/yr] for which the disc out to r_out does not fragment (broadcast arrays).
+
+    Bisection in ln Mdot on the predicate "some radius fragments", 2^-n_iter of the range in ln Mdot
+    (45 iterations: 4e-13 relative). Returns (mdot_max, status): status 0 = found, 1 = fragments
+    already at mdot_range[0] (mdot_max = 0), 2 = no fragmentation up to mdot_range[1] (mdot_max = inf).
+    """
+    physics = preset if isinstance(preset, DiscPhysics) else DiscPhysics.from_name(preset)
+    settings = settings or SolverSettings()
+    one = np.ones(())
+    _, r_out_v, mstar_v, t_irr_v, r_in_v, av_v = _boundary_params(one, r_out, mstar, t_irr, r_in, alpha_visc)
+    shape = r_out_v.shape
+    f = lambda a, scale=1.0: jnp.asarray(a.reshape(-1) * scale)  # noqa: E731
+    lo = jnp.full(r_out_v.size, math.log(mdot_range[0] * const.MSUN_PER_YR))
+    hi = jnp.full(r_out_v.size, math.log(mdot_range[1] * const.MSUN_PER_YR))
+    a, b, frag_lo, frag_hi = _bisect_fragmentation(
+        lo, hi, lo, f(mstar_v, const.M_SUN), f(t_irr_v), f(av_v), f(r_in_v, const.AU), f(r_out_v, const.AU),
+        physics=physics, settings=settings, n_radii=int(n_radii), n_iter=int(n_iter), variable="ln_mdot")
+    value = np.exp(np.asarray(a)) / const.MSUN_PER_YR
+    status = np.where(np.asarray(frag_lo), 1, np.where(~np.asarray(frag_hi), 2, 0))
+    value = np.where(status == 1, 0.0, np.where(status == 2, np.inf, value))
+    return value.reshape(shape), status.reshape(shape)
+
+
+def min_t_irr_to_stop_fragmentation(mdot, r_out, *, mstar=1.0, r_in=DEFAULT_R_IN_AU, alpha_visc=0.01, preset="physical",
+                                    n_radii: int = 256, t_max: float = 1000.0, n_iter: int = 40,
+                                    settings: SolverSettings | None = None):
+    """Smallest T_irr [K] at which a disc of (mdot, r_out) no longer fragments (broadcast arrays).
+
+    Bisection in T_irr on [0, t_max]. Returns (t_irr_min, status): 0 = found, 1 = the disc does not
+    fragment even without irradiation (t_irr_min = 0), 2 = still fragments at t_max (t_irr_min = inf).
+    """
+    physics = preset if isinstance(preset, DiscPhysics) else DiscPhysics.from_name(preset)
+    settings = settings or SolverSettings()
+    mdot_v, r_out_v, mstar_v, _, r_in_v, av_v = _boundary_params(mdot, r_out, mstar, 0.0, r_in, alpha_visc)
+    shape = mdot_v.shape
+    f = lambda a, scale=1.0: jnp.asarray(a.reshape(-1) * scale)  # noqa: E731
+    lo = jnp.zeros(mdot_v.size)
+    hi = jnp.full(mdot_v.size, float(t_max))
+    a, b, frag_lo, frag_hi = _bisect_fragmentation(
+        lo, hi, f(mdot_v, const.MSUN_PER_YR), f(mstar_v, const.M_SUN), lo, f(av_v), f(r_in_v, const.AU), f(r_out_v, const.AU),
+        physics=physics, settings=settings, n_radii=int(n_radii), n_iter=int(n_iter), variable="t_irr")
+    value = np.asarray(b)
+    status = np.where(~np.asarray(frag_lo), 1, np.where(np.asarray(frag_hi), 2, 0))
+    value = np.where(status == 1, 0.0, np.where(status == 2, np.inf, value))
+    return value.reshape(shape), status.reshape(shape)
+
+
+def solve_disc_cgs(mdot, mstar, t_irr, alpha_visc, r_in, r_out, *, preset="physical", n_radii: int = 256,
+                   settings: SolverSettings | None = None) -> DiscProfile:
+    """Traceable core of ``solve_disc`` for jit/grad/vmap: scalar (or 1D batch) cgs inputs
+    (mdot [g/s], mstar [g], t_irr [K], r_in, r_out [cm]), no validation or unit conversion.
+    Scalars in -> a single disc (radius axis only)."""
+    physics = preset if isinstance(preset, DiscPhysics) else DiscPhysics.from_name(preset)
+    settings = settings or SolverSettings()
+    args = [jnp.asarray(a, dtype=jnp.float64) for a in (mdot, mstar, t_irr, alpha_visc, r_in, r_out)]
+    scalar = all(a.ndim == 0 for a in args)
+    args = jnp.broadcast_arrays(*[jnp.atleast_1d(a) for a in args])
+    fields = _solve_batch(*args, physics=physics, settings=settings, n_radii=int(n_radii))
+    mdot_, mstar_, t_irr_, av_, r_in_, r_out_ = args
+    prof = DiscProfile(**fields, mdot=mdot_, mstar=mstar_, t_irr=t_irr_, r_in=r_in_, r_out=r_out_, alpha_visc=av_,
+                       alpha_crit=jnp.full_like(mdot_, physics.alpha_crit))
+    return prof[0] if scalar else prof

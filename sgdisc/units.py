@@ -33,7 +33,7 @@ def to_value(x, unit: u.UnitBase, name: str, *, equivalencies=None) -> np.ndarra
 
 def validate_finite(val: np.ndarray, name: str) -> np.ndarray:
     if not np.all(np.isfinite(val)):
-        raise ValueError(f"{name} must be finite (got NaN or inf)")
+        raise ValueError(f"{name} must be a finite number")
     return val
 
 

@@ -1,0 +1,121 @@
+"""Property-based stability sweep of the disc solver (hypothesis), and edge cases where methods fail:
+opacity-regime boundaries, T -> T_irr, optically thin and very thick radii."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from sgdisc import constants as c
+from sgdisc.bell_lin_opacity import T12_K, log_crossing_temperatures
+from sgdisc.disc import (
+    STATUS_FRAGMENTING, STATUS_IRRADIATED, STATUS_NAMES, STATUS_NO_ROOT, STATUS_OK, DiscPhysics, SolverSettings,
+    _ln_mdot_residual, _local_state, solve_disc_cgs,
+)
+
+N_R = 12
+_solve = {
+    name: jax.jit(lambda mdot, mstar, t_irr, r_in, r_out, name=name: solve_disc_cgs(
+        mdot, mstar, t_irr, 0.01, r_in, r_out, preset=name, n_radii=N_R))
+    for name in ("physical", "hall2016")
+}
+
+
+def _dense_residual(theta, phys, x_from, n=4000):
+    xs = jnp.linspace(x_from, math.log(1e6), n)
+    return np.asarray(jax.vmap(lambda x: _ln_mdot_residual(x, theta, phys))(xs))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    log_mdot=st.floats(-10.0, -4.0),
+    log_r_in=st.floats(math.log10(0.1), math.log10(1000.0)),
+    log_span=st.floats(0.05, 1.3),
+    mstar=st.floats(0.05, 5.0),
+    t_irr=st.one_of(st.just(0.0), st.floats(0.0, 300.0)),
+    preset=st.sampled_from(["physical", "hall2016"]),
+)
+def test_solver_never_nan_and_roots_are_largest(log_mdot, log_r_in, log_span, mstar, t_irr, preset):
+    r_in = 10**log_r_in
+    r_out = min(r_in * 10**log_span, 2000.0)
+    if r_out <= r_in:
+        r_out = r_in * 1.01
+    phys = DiscPhysics.from_name(preset)
+    prof = _solve[preset](10**log_mdot * c.MSUN_PER_YR, mstar * c.M_SUN, t_irr, r_in * c.AU, r_out * c.AU)
+    leaves = jax.tree_util.tree_leaves(prof)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in leaves)
+    status = np.asarray(prof.status)
+    assert set(np.unique(status)) <= set(STATUS_NAMES)
+    for i in range(N_R):
+        theta = (jnp.log(prof.omega[i]), jnp.log(prof.mdot), prof.t_irr, prof.alpha_visc)
+        if status[i] in (STATUS_OK, STATUS_FRAGMENTING):
+            x = jnp.log(prof.temperature[i])
+            assert abs(float(_ln_mdot_residual(x, theta, phys))) < 1e-8
+            assert np.all(_dense_residual(theta, phys, x + 1e-5) > 0), "missed a larger root"
+            assert float(prof.temperature[i]) > t_irr
+        elif status[i] == STATUS_IRRADIATED:
+            # no self-gravitating root above T_irr: F > 0 on the whole range
+            lo = math.log(max(t_irr * (1 + 1e-9), 1.0))
+            assert np.all(_dense_residual(theta, phys, lo) > 0)
+            assert float(prof.toomre_q[i]) > phys.q_toomre * (1 - 1e-9)
+        elif status[i] == STATUS_NO_ROOT:
+            assert float(prof.sigma[i]) == 0.0
+
+
+def _solve_at(phys, ln_omega, mdot, t_irr):
+    r = (c.G * c.M_SUN / math.exp(2 * ln_omega)) ** (1 / 3)
+    return solve_disc_cgs(mdot, c.M_SUN, t_irr, 0.01, r, r * 1.0001, preset=phys, n_radii=2)
+
+
+@pytest.mark.parametrize("preset", ["physical", "hall2016"])
+@pytest.mark.parametrize("boundary", [0, 1, 2, 3])
+def test_root_exactly_at_a_regime_boundary(preset, boundary):
+    """Impose (0.1 % above) the Mdot a disc would have with T exactly at an opacity join.
+
+    At some joins F touches zero there from above (a tangent root): raising Mdot by 0.1 % turns it
+    into two roots ~0.03 in ln T apart straddling the join; the solver must find the upper one."""
+    phys = DiscPhysics.from_name(preset)
+    ln_omega = math.log(2e-9)
+    ln_rho0 = 2 * ln_omega - math.log(2 * math.pi * c.G * 4)
+    x_b = float(log_crossing_temperatures(ln_rho0)[boundary])
+    mdot = 1.001 * float(jnp.exp(_local_state(jnp.asarray(x_b), ln_omega, 0.0, 0.01, phys)["ln_mdot"]))
+    prof = _solve_at(phys, ln_omega, mdot, 0.0)
+    assert int(prof.status[0]) in (STATUS_OK, STATUS_FRAGMENTING)
+    theta = (jnp.asarray(ln_omega), jnp.log(mdot), jnp.asarray(0.0), jnp.asarray(0.01))
+    x = jnp.log(prof.temperature[0])
+    assert abs(float(_ln_mdot_residual(x, theta, phys))) < 1e-9
+    # F(x_b) < 0 now, so the largest root lies above the join, and no root lies above the solver's
+    assert float(x) > x_b
+    assert np.all(_dense_residual(theta, phys, x + 1e-6) > 0)
+
+
+@pytest.mark.parametrize("preset", ["physical", "hall2016"])
+def test_temperature_approaching_t_irr(preset):
+    """Mdot just above / below the value at T = T_irr: root just above T_irr, then the irradiated branch."""
+    phys = DiscPhysics.from_name(preset)
+    ln_omega, t_irr = math.log(1e-10), 20.0
+    mdot_edge = float(jnp.exp(_local_state(jnp.log(t_irr * (1 + 1e-6)), ln_omega, t_irr, 0.01, phys)["ln_mdot"]))
+    above = _solve_at(phys, ln_omega, mdot_edge * 1.01, t_irr)
+    below = _solve_at(phys, ln_omega, mdot_edge * 0.99, t_irr)
+    assert int(above.status[0]) == STATUS_OK and 20.0 < float(above.temperature[0]) < 21.0
+    assert int(below.status[0]) == STATUS_IRRADIATED and float(below.temperature[0]) == pytest.approx(20.0)
+    # Sigma is continuous across the switch (Q -> 2 from above)
+    assert float(below.sigma[0]) == pytest.approx(float(above.sigma[0]), rel=0.05)
+
+
+@pytest.mark.parametrize("preset", ["physical", "hall2016"])
+def test_optically_thin_and_very_thick(preset):
+    phys = DiscPhysics.from_name(preset)
+    thin = solve_disc_cgs(1e-8 * c.MSUN_PER_YR, c.M_SUN, 0.0, 0.0, 500 * c.AU, 2000 * c.AU, preset=phys, n_radii=8)
+    thick = solve_disc_cgs(1e-4 * c.MSUN_PER_YR, c.M_SUN, 0.0, 0.0, 0.1 * c.AU, 0.5 * c.AU, preset=phys, n_radii=8)
+    assert float(jnp.max(thin.tau)) < 0.1 and float(jnp.min(thick.tau)) > 1e3
+    for prof in (thin, thick):
+        ok = np.isin(np.asarray(prof.status), [STATUS_OK, STATUS_FRAGMENTING])
+        assert ok.any()
+        for i in np.flatnonzero(ok):
+            theta = (jnp.log(prof.omega[i]), jnp.log(prof.mdot), prof.t_irr, prof.alpha_visc)
+            assert abs(float(_ln_mdot_residual(jnp.log(prof.temperature[i]), theta, phys))) < 1e-9
