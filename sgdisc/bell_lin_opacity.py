@@ -32,6 +32,8 @@ import numpy as np
 
 __all__ = [
     "REGIME_NAMES",
+    "crossing_temperature_list",
+    "log_opacity_from_bounds",
     "log_crossing_temperatures",
     "log_opacity",
     "opacity",
@@ -61,58 +63,62 @@ def _ln_cross(i: int, j: int, ln_rho):
     return (LN_KAPPA0[i] - LN_KAPPA0[j] + (RHO_EXP[i] - RHO_EXP[j]) * ln_rho) / (T_EXP[j] - T_EXP[i])
 
 
-def log_crossing_temperatures(ln_rho):
-    """The seven regime boundaries ln T_b (b = 1..7, between regime b and b+1), non-decreasing.
-
-    Returns an array of shape ln_rho.shape + (7,).
-    """
+def crossing_temperature_list(ln_rho):
+    """The seven regime boundaries ln T_b (between regime b and b+1), non-decreasing, as a tuple
+    of arrays shaped like ln_rho (unstacked so that XLA fuses everything elementwise)."""
     ln_rho = jnp.asarray(ln_rho)
-    t12 = _ln_cross(0, 1, ln_rho) + 0.0 * ln_rho
-    t23 = _ln_cross(1, 2, ln_rho) + 0.0 * ln_rho
-    t34 = _ln_cross(2, 3, ln_rho)
-    t45 = _ln_cross(3, 4, ln_rho)
-    t56 = _ln_cross(4, 5, ln_rho)
-    t67 = _ln_cross(5, 6, ln_rho)
-    t78 = _ln_cross(6, 7, ln_rho)
+    zero = jnp.zeros_like(ln_rho)
+    t = [_ln_cross(i, i + 1, ln_rho) + zero for i in range(7)]
     t68 = _ln_cross(5, 7, ln_rho)
     # Low density (T78 < T67): law 6 joins law 8 directly at T68; regime 7 has zero width.
-    low = t78 < t67
-    t67 = jnp.where(low, t68, t67)
-    t78 = jnp.where(low, t68, t78)
-    b = jnp.stack([t12, t23, t34, t45, t56, t67, t78], axis=-1)
-    return jax.lax.cummax(b, axis=b.ndim - 1)
+    low = t[6] < t[5]
+    t[5] = jnp.where(low, t68, t[5])
+    t[6] = jnp.where(low, t68, t[6])
+    for i in range(1, 7):  # a regime of negative width is skipped
+        t[i] = jnp.maximum(t[i], t[i - 1])
+    return tuple(t)
 
 
-def _ln_laws(ln_rho, ln_t):
-    """ln kappa of all eight laws, shape (..., 8)."""
-    ln_rho = jnp.asarray(ln_rho)[..., None]
-    ln_t = jnp.asarray(ln_t)[..., None]
-    return LN_KAPPA0 + RHO_EXP * ln_rho + T_EXP * ln_t
+def log_crossing_temperatures(ln_rho):
+    """The seven regime boundaries ln T_b, shape ln_rho.shape + (7,), non-decreasing."""
+    return jnp.stack(crossing_temperature_list(ln_rho), axis=-1)
+
+
+def log_opacity_from_bounds(ln_rho, ln_t, bounds, *, smooth_width: float = 0.0):
+    """ln kappa given precomputed boundaries (tuple from ``crossing_temperature_list``).
+
+    ln kappa = ln kappa_1 + sum_b s_b (ln kappa_{b+1} - ln kappa_b), s_b = H(ln T - ln T_b)
+    (or a logistic step of width smooth_width in ln T); exact telescoping to the active law.
+    """
+    ln_rho = jnp.asarray(ln_rho)
+    ln_t = jnp.asarray(ln_t)
+    law = [LN_KAPPA0[i] + RHO_EXP[i] * ln_rho + T_EXP[i] * ln_t for i in range(8)]
+    out = law[0]
+    for b in range(7):
+        if smooth_width > 0.0:
+            out = out + jax.nn.sigmoid((ln_t - bounds[b]) / smooth_width) * (law[b + 1] - law[b])
+        else:
+            out = jnp.where(ln_t >= bounds[b], law[b + 1], out)
+    return out
 
 
 def regime_index(ln_rho, ln_t):
     """Bell & Lin regime (1..8) at (ln rho, ln T)."""
-    b = log_crossing_temperatures(ln_rho)
-    return 1 + jnp.sum(jnp.asarray(ln_t)[..., None] >= b, axis=-1).astype(jnp.int32)
+    ln_t = jnp.asarray(ln_t)
+    idx = jnp.ones(jnp.broadcast_shapes(jnp.shape(ln_rho), ln_t.shape), dtype=jnp.int32)
+    for b in crossing_temperature_list(ln_rho):
+        idx = idx + (ln_t >= b).astype(jnp.int32)
+    return idx
 
 
 def log_opacity(ln_rho, ln_t, *, smooth_width: float = 0.0):
     """ln kappa_R(rho, T) [cm^2 g^-1] from ln rho [g cm^-3] and ln T [K].
 
     smooth_width = 0: the piecewise law (Bell & Lin 1994), continuous, kinks at the joins.
-    smooth_width > 0: each join blended with a logistic step of that width in ln T
-    (ln kappa = ln kappa_1 + sum_b s_b (ln kappa_{b+1} - ln kappa_b)); infinitely
-    differentiable, within ~smooth_width * |b_i - b_j| / 4 of the piecewise law in ln kappa.
+    smooth_width > 0: each join blended with a logistic step of that width in ln T;
+    infinitely differentiable, close to the piecewise law away from the joins.
     """
-    ln_t = jnp.asarray(ln_t)
-    laws = _ln_laws(ln_rho, ln_t)
-    b = log_crossing_temperatures(ln_rho)
-    x = ln_t[..., None] - b
-    if smooth_width > 0.0:
-        steps = jax.nn.sigmoid(x / smooth_width)
-    else:
-        steps = (x >= 0).astype(laws.dtype)
-    return laws[..., 0] + jnp.sum(steps * (laws[..., 1:] - laws[..., :-1]), axis=-1)
+    return log_opacity_from_bounds(ln_rho, ln_t, crossing_temperature_list(ln_rho), smooth_width=smooth_width)
 
 
 def opacity(rho, temperature, *, smooth_width: float = 0.0):

@@ -41,7 +41,7 @@ import numpy as np
 
 from . import constants as const
 from . import units as _units
-from .bell_lin_opacity import log_crossing_temperatures, log_opacity, regime_index
+from .bell_lin_opacity import crossing_temperature_list, log_opacity, log_opacity_from_bounds, regime_index
 from .eos import EquationOfState
 
 # --- per-radius status codes (DiscProfile.status) ---
@@ -268,15 +268,10 @@ def _residual_kernel(theta, physics: DiscPhysics):
     boundaries are fixed at fixed r because rho0 = Omega^2/(2 pi G Q^2).
     For 'physical' cooling Mdot_grav = 3 pi alpha_grav cs^2 Sigma/Omega = 4 pi Lambda/(3 Omega^2).
     """
-    from .bell_lin_opacity import LN_KAPPA0, RHO_EXP, T_EXP
-
     ln_omega, ln_mdot, t_irr, alpha_visc = theta
     q = physics.q_toomre
     ln_rho0 = 2.0 * ln_omega - math.log(2.0 * math.pi * const.G * q * q)
-    bounds = log_crossing_temperatures(ln_rho0)  # (7,)
-    off = jnp.asarray(LN_KAPPA0) + jnp.asarray(RHO_EXP) * ln_rho0  # ln kappa_i = off_i + b_i ln T
-    d_off = off[1:] - off[:-1]
-    d_b = jnp.asarray(T_EXP[1:] - T_EXP[:-1])
+    bounds = crossing_temperature_list(ln_rho0)  # 7 boundaries, fixed at this radius
     width = physics.opacity_smooth_width
     ln_sig0 = ln_omega - math.log(q * math.pi * const.G)  # ln Sigma = ln cs + ln_sig0
     omega = jnp.exp(ln_omega)
@@ -296,11 +291,7 @@ def _residual_kernel(theta, physics: DiscPhysics):
 
     def f(x):
         ln_cs2 = ln_cs2_of(x)
-        if width == 0.0:
-            steps = jnp.where(x >= bounds, 1.0, 0.0)
-        else:
-            steps = jax.nn.sigmoid((x - bounds) / width)
-        ln_kappa = off[0] + T_EXP[0] * x + jnp.sum(steps * (d_off + d_b * x))
+        ln_kappa = log_opacity_from_bounds(ln_rho0, x, bounds, smooth_width=width)
         tau = jnp.exp(ln_kappa + 0.5 * ln_cs2 + ln_tau0)
         lam = lam_fac * (jnp.exp(4.0 * x) - t_irr4) / (thick * tau + 1.0 / tau)
         cs2_sigma_over_omega = jnp.exp(1.5 * ln_cs2 + ln_sig0 - ln_omega)  # cs^2 Sigma / Omega
@@ -334,20 +325,24 @@ def _bracket_and_refine(theta, physics: DiscPhysics, settings: SolverSettings):
     # Sample nodes need no sorting: the top-most sign change F(x_i) < 0 <= F(x_i+1) over the
     # sorted samples is [x_neg, x_next] with x_neg the largest sample where F < 0 and x_next the
     # smallest sample above it (where F >= 0 by construction).
-    nodes = jnp.concatenate([lo + (hi - lo) * jnp.linspace(0.0, 1.0, settings.n_grid), jnp.clip(bounds, lo, hi)])
-    fn = jax.vmap(f)(nodes)
-    neg = fn < 0.0
-    a = jnp.max(jnp.where(neg, nodes, -jnp.inf))
-    above = nodes > a
-    b = jnp.min(jnp.where(above, nodes, jnp.inf))
-    found = jnp.any(neg) & jnp.any(above)
-    code = jnp.where(found, 0, jnp.where(jnp.any(neg), 2, 1))
+    nodes = jnp.concatenate([lo + (hi - lo) * jnp.linspace(0.0, 1.0, settings.n_grid), jnp.clip(jnp.stack(bounds), lo, hi)])
+
+    def scan_node(j, st):  # running (largest node with F < 0, its F); one [batch] pass per node
+        a, fa = st
+        xj = nodes[j]
+        fj = f(xj)
+        better = (fj < 0.0) & (xj > a)
+        return jnp.where(better, xj, a), jnp.where(better, fj, fa)
+
+    a, fa = jax.lax.fori_loop(0, nodes.shape[0], scan_node, (jnp.asarray(-jnp.inf, lo.dtype), jnp.asarray(-1.0, lo.dtype)))
+    any_neg = a > -jnp.inf
+    b = jnp.min(jnp.where(nodes > a, nodes, jnp.inf))
+    found = any_neg & (b < jnp.inf)
+    code = jnp.where(found, 0, jnp.where(any_neg, 2, 1))
     a = jnp.where(found, a, lo)
     b = jnp.where(found, b, hi)
-    fa = jnp.max(jnp.where(nodes == a, fn, -jnp.inf))
-    fb = jnp.min(jnp.where(nodes == b, fn, jnp.inf))
     fa = jnp.where(found, fa, -1.0)
-    fb = jnp.where(found, fb, 1.0)
+    fb = jnp.where(found, f(b), 1.0)
 
     def body(_, st):
         a, b, fa, fb, side = st
@@ -457,6 +452,9 @@ def _truncate_at_fragmentation(fields, alpha_crit_alpha):
     return out
 
 
+_CHUNK_SOLVES = 2**12
+
+
 @functools.partial(jax.jit, static_argnames=("physics", "settings", "n_radii"))
 def _solve_batch(mdot, mstar, t_irr, alpha_visc, r_in, r_out, *, physics, settings, n_radii):
     """Flattened batch (B,) of cgs parameters -> dict of (B, n_radii) fields."""
@@ -468,8 +466,9 @@ def _solve_batch(mdot, mstar, t_irr, alpha_visc, r_in, r_out, *, physics, settin
             lambda lr: _solve_radius(lr, jnp.log(mstar_d), jnp.log(mdot_d), t_irr_d, av_d, physics, settings)
         )(ln_r_d)
 
-    # vmap within chunks of ~2^15 radius-solves, sequential over chunks: bounded memory for big grids
-    chunk = max(1, 2**15 // n_radii)
+    # vmap within chunks of ~2^12 radius-solves, sequential over chunks: bounded memory, and the
+    # working set stays in cache (measured: 2-3x faster per solve than 2^16-solve chunks)
+    chunk = max(1, _CHUNK_SOLVES // n_radii)
     if mdot.shape[0] <= chunk:
         fields = jax.vmap(one_disc)(ln_r, mstar, mdot, t_irr, alpha_visc)
     else:
