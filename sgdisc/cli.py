@@ -10,6 +10,7 @@ import sys
 _SUBCOMMAND_MODULES = (
     "sgdisc.disc_cli",
     "sgdisc.observe.cli",
+    "sgdisc.scan_cli",
 )
 
 
