@@ -199,8 +199,8 @@ class SolverSettings:
     """Static root-finder settings: ln T bracketing grid of n_grid nodes on [t_min, t_max] K
     (plus the 7 opacity-regime boundaries), then n_bisect Illinois (safeguarded regula falsi) steps."""
 
-    n_grid: int = 64
-    n_bisect: int = 12
+    n_grid: int = 32
+    n_bisect: int = 16
     t_min: float = 1.0
     t_max: float = 1.0e6
 
@@ -314,7 +314,7 @@ def _bracket_and_refine(theta, physics: DiscPhysics, settings: SolverSettings):
     1 = no root with F > 0 on the whole range (Mdot too small: irradiated / too cold),
     2 = F < 0 at the top of the range (Mdot too large).
 
-    Bracketing: F on n_grid uniform ln T nodes plus the 7 regime boundaries (F is smooth between
+    Bracketing: F on n_grid uniform ln T nodes, 5 nodes just above lo, and the 7 regime boundaries (F is smooth between
     consecutive nodes, so the refinement never straddles a kink), top-most sign change F < 0 <= F;
     F(hi) < 0 -> code 2 even if F changes sign lower down (Mdot is beyond the search range).
     refinement: n_bisect steps of the Illinois (modified regula falsi) method, which keeps the
@@ -325,7 +325,10 @@ def _bracket_and_refine(theta, physics: DiscPhysics, settings: SolverSettings):
     # Sample nodes need no sorting: the top-most sign change F(x_i) < 0 <= F(x_i+1) over the
     # sorted samples is [x_neg, x_next] with x_neg the largest sample where F < 0 and x_next the
     # smallest sample above it (where F >= 0 by construction).
-    nodes = jnp.concatenate([lo + (hi - lo) * jnp.linspace(0.0, 1.0, settings.n_grid), jnp.clip(jnp.stack(bounds), lo, hi)])
+    # + nodes geometrically close to lo: F ~ ln(T^4 - T_irr^4) is log-singular at T -> T_irr
+    near_lo = lo + jnp.asarray([1e-7, 1e-5, 1e-3, 1e-2, 3e-2])
+    nodes = jnp.concatenate([lo + (hi - lo) * jnp.linspace(0.0, 1.0, settings.n_grid), near_lo,
+                             jnp.clip(jnp.stack(bounds), lo, hi)])
 
     def scan_node(j, st):  # running (largest node with F < 0, its F); one [batch] pass per node
         a, fa = st

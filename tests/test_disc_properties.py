@@ -25,12 +25,20 @@ _solve = {
 }
 
 
+def _is_root(x, theta, phys, tol_x=1e-9):
+    """x is a root of F to 1e-9 in ln T (Sigma to 5e-10): F changes sign within +-tol_x, or |F| is
+    at round-off level. (|F| alone is the wrong measure near T_irr, where F ~ ln(T^4 - T_irr^4) is
+    so steep that a root exact to machine precision can leave |F| ~ 1e-8.)"""
+    f = lambda xx: float(_ln_mdot_residual(jnp.asarray(xx), theta, phys))  # noqa: E731
+    return abs(f(x)) < 1e-10 or (f(x - tol_x) <= 0.0 <= f(x + tol_x))
+
+
 def _dense_residual(theta, phys, x_from, n=4000):
     xs = jnp.linspace(x_from, math.log(1e6), n)
     return np.asarray(jax.vmap(lambda x: _ln_mdot_residual(x, theta, phys))(xs))
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=int(__import__('os').environ.get('SGDISC_HYP_N', 60)), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     log_mdot=st.floats(-10.0, -4.0),
     log_r_in=st.floats(math.log10(0.1), math.log10(1000.0)),
@@ -54,7 +62,7 @@ def test_solver_never_nan_and_roots_are_largest(log_mdot, log_r_in, log_span, ms
         theta = (jnp.log(prof.omega[i]), jnp.log(prof.mdot), prof.t_irr, prof.alpha_visc)
         if status[i] in (STATUS_OK, STATUS_FRAGMENTING):
             x = jnp.log(prof.temperature[i])
-            assert abs(float(_ln_mdot_residual(x, theta, phys))) < 1e-8
+            assert _is_root(float(x), theta, phys)
             assert np.all(_dense_residual(theta, phys, x + 1e-5) > 0), "missed a larger root"
             assert float(prof.temperature[i]) > t_irr
         elif status[i] == STATUS_IRRADIATED:

@@ -1,0 +1,141 @@
+"""FITS input/output for sky models (Jy/pixel, CASA simobserve-ready) and observed images (Jy/beam).
+
+Both are 4D images, numpy shape (1, 1, ny, nx), axes RA---SIN, DEC--SIN, FREQ, STOKES
+(FITS order), with CDELT1 = -pixel (RA increases to the left), CDELT2 = +pixel, the phase
+centre at CRPIX = n//2 + 1 on both sky axes, CRVAL3 = RESTFRQ = the frequency [Hz],
+CDELT3 = the bandwidth [Hz], CRVAL4 = 1 (Stokes I), RADESYS = FK5, EQUINOX = 2000.
+Observed images carry BMAJ, BMIN [deg] and BPA [deg E of N].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from astropy.io import fits
+
+from .scene import SkyModel
+
+__all__ = ["sky_header", "write_sky_model", "read_sky_model", "write_observation", "read_image"]
+
+
+def sky_header(npix, pixel_arcsec, freq_ghz, ra_deg=0.0, dec_deg=-24.0, bandwidth_ghz=7.5,
+               bunit="Jy/pixel") -> fits.Header:
+    """Header with a full celestial + spectral + Stokes WCS (valid for CASA's importfits)."""
+    h = fits.Header()
+    h["SIMPLE"] = True
+    h["BITPIX"] = -64
+    h["NAXIS"] = 4
+    h["NAXIS1"] = npix
+    h["NAXIS2"] = npix
+    h["NAXIS3"] = 1
+    h["NAXIS4"] = 1
+    h["BUNIT"] = (bunit, "brightness unit")
+    h["BTYPE"] = "Intensity"
+    h["CTYPE1"], h["CRVAL1"], h["CDELT1"], h["CRPIX1"], h["CUNIT1"] = (
+        "RA---SIN", float(ra_deg), -pixel_arcsec / 3600.0, float(npix // 2 + 1), "deg")
+    h["CTYPE2"], h["CRVAL2"], h["CDELT2"], h["CRPIX2"], h["CUNIT2"] = (
+        "DEC--SIN", float(dec_deg), pixel_arcsec / 3600.0, float(npix // 2 + 1), "deg")
+    h["CTYPE3"], h["CRVAL3"], h["CDELT3"], h["CRPIX3"], h["CUNIT3"] = (
+        "FREQ", freq_ghz * 1e9, bandwidth_ghz * 1e9, 1.0, "Hz")
+    h["CTYPE4"], h["CRVAL4"], h["CDELT4"], h["CRPIX4"], h["CUNIT4"] = ("STOKES", 1.0, 1.0, 1.0, "")
+    h["RESTFRQ"] = (freq_ghz * 1e9, "rest frequency [Hz]")
+    h["SPECSYS"] = "LSRK"
+    h["RADESYS"] = "FK5"
+    h["EQUINOX"] = 2000.0
+    h["TELESCOP"] = "ALMA"
+    h["ORIGIN"] = "sgdisc"
+    return h
+
+
+def write_sky_model(path, sky: SkyModel, bandwidth_ghz=7.5, overwrite=True, object_name="sgdisc model"):
+    """Write a sky model in Jy/pixel (usable as simobserve's ``skymodel`` without edits)."""
+    h = sky_header(sky.npix, sky.pixel_arcsec, sky.freq_ghz, sky.ra_deg, sky.dec_deg, bandwidth_ghz)
+    h["OBJECT"] = object_name
+    fits.PrimaryHDU(sky.image[None, None].astype(np.float64), header=h).writeto(path, overwrite=overwrite)
+
+
+def write_observation(path, obs, overwrite=True, bandwidth_ghz=None):
+    """Write an observed image in Jy/beam with BMAJ/BMIN/BPA and the summary as HISTORY/keywords."""
+    bw = obs.scene.bandwidth_ghz if bandwidth_ghz is None else bandwidth_ghz
+    img = np.asarray(obs.image, dtype=np.float64)
+    h = sky_header(img.shape[0], obs.pixel_arcsec, obs.freq_ghz, obs.ra_deg, obs.dec_deg, bw, "Jy/beam")
+    h["BMAJ"] = (obs.beam.bmaj / 3600.0, "beam major axis FWHM [deg]")
+    h["BMIN"] = (obs.beam.bmin / 3600.0, "beam minor axis FWHM [deg]")
+    h["BPA"] = (obs.beam.bpa, "beam position angle [deg E of N]")
+    h["OBJECT"] = "sgdisc observation"
+    h["OBSMODE"] = (obs.mode, "sgdisc mode: beam or uv")
+    h["ARRAY"] = (obs.scene.array, "ALMA configuration")
+    h["NOISERMS"] = (obs.rms_jy_beam, "predicted thermal RMS [Jy/beam]")
+    h["SIGVIS"] = (obs.sigma_vis_jy, "per-visibility sigma [Jy]")
+    h["PWV"] = (obs.scene.pwv_mm, "precipitable water vapour [mm]")
+    h["EXPOSURE"] = (obs.scene.time_s, "on-source time [s]")
+    h["WEIGHTNG"] = (str(obs.scene.weighting), "imaging weights")
+    fits.PrimaryHDU(img[None, None], header=h).writeto(path, overwrite=overwrite)
+
+
+def read_image(path):
+    """Read the first 2D plane of a FITS image -> (data [ny, nx], header)."""
+    with fits.open(path) as hdul:
+        hdu = next((h for h in hdul if h.data is not None and h.data.ndim >= 2), None)
+        if hdu is None:
+            raise ValueError(f"{path}: no image data")
+        data = np.asarray(hdu.data, dtype=np.float64)
+        header = hdu.header.copy()
+    while data.ndim > 2:
+        data = data[0]
+    return data, header
+
+
+def _axis(header, prefix):
+    for k in range(1, int(header.get("NAXIS", 0)) + 1):
+        if str(header.get(f"CTYPE{k}", "")).upper().startswith(prefix):
+            return k
+    return None
+
+
+def read_sky_model(path, freq_ghz=None) -> SkyModel:
+    """Read a sky model FITS (BUNIT Jy/pixel, or Jy/arcsec2 / Jy/sr converted to Jy/pixel).
+
+    The pixel scale comes from CDELT (or CD) of the RA/Dec axes, which must be square; the
+    frequency from the FREQ axis, else RESTFRQ, else ``freq_ghz``."""
+    data, h = read_image(path)
+    if data.shape[0] != data.shape[1]:
+        raise ValueError(f"{path}: the image must be square, got {data.shape}")
+    ka, kd = _axis(h, "RA"), _axis(h, "DEC")
+    if ka is None or kd is None:
+        raise ValueError(f"{path}: needs RA and DEC axes (CTYPE RA---SIN / DEC--SIN)")
+    cd1 = h.get(f"CDELT{ka}", h.get(f"CD{ka}_{ka}"))
+    cd2 = h.get(f"CDELT{kd}", h.get(f"CD{kd}_{kd}"))
+    if cd1 is None or cd2 is None:
+        raise ValueError(f"{path}: no CDELT on the sky axes")
+    px1, px2 = (float(f"{abs(float(c)) * 3600.0:.12g}") for c in (cd1, cd2))
+    if abs(px1 - px2) > 1e-6 * px1:
+        raise ValueError(f"{path}: non-square pixels ({px1:g}\" x {px2:g}\") are not supported")
+    n = data.shape[0]
+    crpix = [float(h.get(f"CRPIX{ka}", n // 2 + 1)), float(h.get(f"CRPIX{kd}", n // 2 + 1))]
+    if float(cd1) > 0:  # RA must increase to the left
+        data, crpix[0] = data[:, ::-1], n + 1 - crpix[0]
+    if float(cd2) < 0:
+        data, crpix[1] = data[::-1, :], n + 1 - crpix[1]
+    kf = _axis(h, "FREQ")
+    if kf is not None:
+        f = float(h[f"CRVAL{kf}"]) / 1e9
+    elif "RESTFRQ" in h:
+        f = float(h["RESTFRQ"]) / 1e9
+    elif freq_ghz is not None:
+        f = float(freq_ghz)
+    else:
+        raise ValueError(f"{path}: no frequency (FREQ axis or RESTFRQ); pass freq_ghz")
+    bunit = str(h.get("BUNIT", "Jy/pixel")).strip().lower().replace(" ", "")
+    if bunit in ("jy/pixel", "jy/pix", "jy"):
+        pass
+    elif bunit in ("jy/arcsec2", "jy/arcsec**2", "jy/arcsec^2"):
+        data = data * px1**2
+    elif bunit == "jy/sr":
+        data = data * np.radians(px1 / 3600.0) ** 2
+    else:
+        raise ValueError(f"{path}: BUNIT {h.get('BUNIT')!r} is not a sky-model unit (Jy/pixel)")
+    ra = float(h.get(f"CRVAL{ka}", 0.0))
+    dec = float(h.get(f"CRVAL{kd}", -24.0))
+    if abs(crpix[0] - (n // 2 + 1)) > 1e-6 or abs(crpix[1] - (n // 2 + 1)) > 1e-6:
+        raise ValueError(f"{path}: the reference pixel must be the image centre (CRPIX = {n // 2 + 1})")
+    return SkyModel(np.ascontiguousarray(data), px1, f, ra_deg=ra, dec_deg=dec)

@@ -1,0 +1,337 @@
+"""Synthetic ALMA observations of a sky model: beam mode, interferometer (uv) mode, auto choice.
+
+    obs = observe(sky, scene, key)            # sky: SkyModel (Jy/pixel), scene: Scene
+
+Beam mode: image = (sky x PB) * Gaussian beam + beam-correlated noise of the predicted RMS.
+uv mode: Earth-rotation uv tracks of the configuration -> NUFFT visibilities of sky x PB ->
+radiometer noise per visibility -> imaging weights -> dirty image and PSF (NUFFT adjoint on a
+grid twice the model's size, as CASA's tclean run with 1024^2 for a 512^2 model) -> fitted
+restoring beam -> Hogbom CLEAN in a circular mask -> restored image.
+
+The scene's declination defines the observation (uv tracks, elevations and the output WCS);
+the sky model's RA is kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import arrays, noise
+from . import uv as uvm
+from .beam import Beam, _kernel_ft, beam_area_pixels, fit_psf, noise_kernel_ft, padded_shape
+from .clean import circular_mask, hogbom, restore
+from .scene import Scene, SkyModel
+
+__all__ = ["Coverage", "Observation", "coverage", "make_beam_observer", "make_uv_observer", "predict_beam", "predict_rms", "choose_mode",
+           "observe", "observe_beam", "observe_uv"]
+
+C_M_S = 2.99792458e8
+MIN_ELEVATION_DEG = 3.0
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Coverage:
+    """uv coverage of a scene: u, v [wavelengths] (n_time, n_bl), per-visibility sigma [Jy]
+    (per pol, per part, by time), elevations [deg], MRS [arcsec]."""
+
+    u: np.ndarray
+    v: np.ndarray
+    sigma_vis: np.ndarray
+    elevation_deg: np.ndarray
+    mrs_arcsec: float
+    n_baselines: int
+
+    @property
+    def n_vis(self) -> int:
+        return int(self.u.size)
+
+    @property
+    def sigma_vis_rms(self) -> float:
+        return float(np.sqrt(np.mean(self.sigma_vis**2)))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Observation:
+    """Result of :func:`observe`. ``image`` is in Jy/beam; ``extras`` holds mode-specific arrays
+    (dirty image, PSF, model, residual, visibilities...)."""
+
+    image: np.ndarray
+    pixel_arcsec: float
+    freq_ghz: float
+    beam: Beam
+    rms_jy_beam: float
+    sigma_vis_jy: float
+    mode: str
+    mode_reason: str
+    flux_model_jy: float
+    flux_recovered_jy: float
+    scene: Scene
+    ra_deg: float = 0.0
+    dec_deg: float = -24.0
+    extras: dict = dataclasses.field(default_factory=dict)
+
+    def summary(self) -> dict:
+        d = {
+            "beam_bmaj_arcsec": self.beam.bmaj,
+            "beam_bmin_arcsec": self.beam.bmin,
+            "beam_pa_deg": self.beam.bpa,
+            "rms_jy_beam": self.rms_jy_beam,
+            "sigma_vis_jy": self.sigma_vis_jy,
+            "mode": self.mode,
+            "mode_reason": self.mode_reason,
+            "flux_model_jy": self.flux_model_jy,
+            "flux_recovered_jy": self.flux_recovered_jy,
+            "peak_jy_beam": float(np.max(self.image)),
+            "freq_ghz": self.freq_ghz,
+            "pixel_arcsec": self.pixel_arcsec,
+            "npix": int(self.image.shape[0]),
+        }
+        for k in ("rms_measured_jy_beam", "n_visibilities", "mrs_arcsec", "clean_iterations",
+                  "elevation_min_deg", "elevation_max_deg", "tsys_k"):
+            if k in self.extras:
+                d[k] = float(self.extras[k]) if not isinstance(self.extras[k], int) else self.extras[k]
+        return d
+
+
+def coverage(scene: Scene) -> Coverage:
+    """uv tracks, elevations and radiometer noise for a scene (numpy; scene constants)."""
+    cfg = arrays.load_config(scene.array)
+    ha = uvm.hour_angles(scene.time_s, scene.integration_s, scene.ha_center_h)
+    el = uvm.elevation_deg(scene.latitude_deg, scene.dec_deg, ha)
+    if np.min(el) < MIN_ELEVATION_DEG:
+        raise ValueError(
+            f"dec_deg/ha_center_h/time_s: the source is below {MIN_ELEVATION_DEG:g} deg elevation "
+            f"(min {np.min(el):.1f} deg) during the track"
+        )
+    bl = arrays.baseline_enu(cfg.enu_m)
+    u_m, v_m, _ = uvm.uvw_tracks(bl, scene.latitude_deg, scene.dec_deg, ha)
+    lam = C_M_S / (scene.freq_ghz * 1e9)
+    sig = noise.sigma_visibility(scene.freq_ghz, scene.pwv_mm, el, scene.integration_s,
+                                 scene.bandwidth_ghz / scene.n_channels, scene.trx)
+    sig = np.broadcast_to(np.asarray(sig)[:, None], u_m.shape)
+    return Coverage(u=u_m / lam, v=v_m / lam, sigma_vis=np.array(sig), elevation_deg=el,
+                    mrs_arcsec=uvm.max_recoverable_scale_arcsec(u_m, v_m, scene.freq_ghz),
+                    n_baselines=cfg.n_baselines)
+
+
+def _weights(cov: Coverage, scene: Scene, npix: int, pixel_arcsec: float):
+    return uvm.imaging_weights(jnp.asarray(cov.u), jnp.asarray(cov.v), jnp.asarray(cov.sigma_vis),
+                               scene.weighting, npix, np.radians(pixel_arcsec / 3600.0))
+
+
+def predict_rms(cov: Coverage, weights, n_channels: int = 1) -> float:
+    """Stokes-I image RMS [Jy/beam] for the imaging weights (noise.weighted_image_rms)."""
+    return noise.weighted_image_rms(np.asarray(weights), cov.sigma_vis) / np.sqrt(n_channels)
+
+
+def predict_beam(cov: Coverage, weights, pixel_arcsec: Optional[float] = None) -> Beam:
+    """Restoring beam fitted to the PSF of the weighted coverage (computed on a 256^2 grid with
+    ~12 pixels across the synthesised beam unless ``pixel_arcsec`` is given)."""
+    if pixel_arcsec is None:
+        qmax = np.max(np.hypot(cov.u, cov.v))
+        pixel_arcsec = np.degrees(1.0 / qmax) * 3600.0 / 12.0
+    psf = uvm.dirty_beam(weights, jnp.asarray(cov.u), jnp.asarray(cov.v), 256,
+                         np.radians(pixel_arcsec / 3600.0), eps=1e-7)
+    return fit_psf(np.asarray(psf), pixel_arcsec)
+
+
+def _largest_scale_arcsec(sky: SkyModel, frac=0.9) -> float:
+    """Diameter [arcsec] of the centred circle enclosing ``frac`` of |flux|."""
+    img = np.abs(sky.image)
+    n = sky.npix
+    y = np.arange(n)[:, None] - n // 2
+    x = np.arange(n)[None, :] - n // 2
+    r = np.hypot(x, y).ravel()
+    order = np.argsort(r)
+    c = np.cumsum(img.ravel()[order])
+    if c[-1] <= 0:
+        return 0.0
+    k = np.searchsorted(c, frac * c[-1])
+    return float(2.0 * r[order][min(k, r.size - 1)] * sky.pixel_arcsec)
+
+
+def choose_mode(sky: SkyModel, scene: Scene, cov: Coverage):
+    """Beam mode if the model keeps >= (1 - auto_tolerance) of its flux at the array's short
+    baselines: |V| averaged on the ring at the 5th-percentile baseline L5 (the baseline that
+    defines the maximum recoverable scale 0.983 lambda/L5) over the total flux."""
+    q5 = np.percentile(np.hypot(cov.u, cov.v), 5.0)
+    ang = np.linspace(0.0, np.pi, 32, endpoint=False)
+    vis = uvm.visibilities_nufft(sky.image, q5 * np.cos(ang), q5 * np.sin(ang),
+                                 np.radians(sky.pixel_arcsec / 3600.0), eps=1e-7)
+    flux = sky.flux_jy
+    frac = float(np.mean(np.abs(np.asarray(vis))) / flux) if flux != 0 else 1.0
+    las = _largest_scale_arcsec(sky)
+    ok = frac >= 1.0 - scene.auto_tolerance
+    reason = (f"largest scale (90% flux diameter) {las:.3g}\" vs MRS {cov.mrs_arcsec:.3g}\"; "
+              f"|V(L5)|/F = {frac:.3f} {'>=' if ok else '<'} 1 - tolerance ({1 - scene.auto_tolerance:.2f})"
+              f" -> {'beam' if ok else 'uv'} mode")
+    return ("beam" if ok else "uv"), reason
+
+
+@functools.partial(jax.jit, static_argnames=("big",))
+def _beam_apply(image, key, pb, kconv, knoise, rms, big):
+    """(image x PB) * beam on the padded grid, plus periodic beam-correlated noise of RMS ``rms``."""
+    n = image.shape[0]
+    pad = jnp.zeros(big, jnp.float64).at[:n, :n].set(image * pb)
+    sm = jnp.fft.irfft2(jnp.fft.rfft2(pad) * kconv, s=big)[:n, :n]
+    white = jax.random.normal(key, (n, n))
+    return sm + rms * jnp.fft.irfft2(jnp.fft.rfft2(white) * knoise, s=(n, n)), sm
+
+
+def make_beam_observer(scene: Scene, npix: int, pixel_arcsec: float, cov: Optional[Coverage] = None):
+    """Factory for beam mode: the scene constants (coverage, imaging weights, predicted RMS, beam,
+    primary beam, transfer functions) are computed once; returns ``(fn, info)`` where the jitted
+    ``fn(image_jy_per_pixel, key) -> (image, noiseless)`` [Jy/beam] is pure and differentiable in
+    the image (for scans over many models with one setup)."""
+    cov = coverage(scene) if cov is None else cov
+    w = _weights(cov, scene, 2 * npix, pixel_arcsec)
+    rms = predict_rms(cov, w, scene.n_channels)
+    beam = Beam(*scene.beam) if scene.beam is not None else predict_beam(cov, w)
+    pb = jnp.asarray(uvm.primary_beam((npix, npix), pixel_arcsec, scene.freq_ghz))
+    big = padded_shape((npix, npix), beam, pixel_arcsec)
+    kconv = jnp.asarray(_kernel_ft(big, beam, pixel_arcsec, real=True))
+    knoise = jnp.asarray(noise_kernel_ft((npix, npix), beam, pixel_arcsec))
+
+    def fn(image, key):
+        return _beam_apply(image, key, pb, kconv, knoise, rms, big)
+
+    info = {"beam": beam, "rms_jy_beam": rms, "coverage": cov, "beam_area_pix": beam_area_pixels(beam, pixel_arcsec)}
+    return fn, info
+
+
+def observe_beam(sky: SkyModel, scene: Scene, key, cov: Optional[Coverage] = None, reason="requested",
+                 add_noise: bool = True):
+    """Beam mode: (sky x PB) convolved with the beam [Jy/beam] plus beam-correlated noise."""
+    fn, info = make_beam_observer(scene, sky.npix, sky.pixel_arcsec, cov)
+    cov, beam, rms = info["coverage"], info["beam"], info["rms_jy_beam"]
+    img, sm = fn(jnp.asarray(sky.image), key)
+    img = np.asarray(img) if add_noise else np.asarray(sm)
+    return Observation(
+        image=img, pixel_arcsec=sky.pixel_arcsec, freq_ghz=scene.freq_ghz, beam=beam, rms_jy_beam=rms,
+        sigma_vis_jy=cov.sigma_vis_rms, mode="beam", mode_reason=reason, flux_model_jy=sky.flux_jy,
+        flux_recovered_jy=float(img.sum() / info["beam_area_pix"]), scene=scene, ra_deg=sky.ra_deg,
+        dec_deg=scene.dec_deg,
+        extras={"noiseless": np.asarray(sm), "mrs_arcsec": cov.mrs_arcsec, "n_visibilities": cov.n_vis,
+                "elevation_min_deg": float(cov.elevation_deg.min()),
+                "elevation_max_deg": float(cov.elevation_deg.max())},
+    )
+
+
+@jax.jit
+def _noisy_vis(vis, sigma_i, key):
+    k1, k2 = jax.random.split(key)
+    n = (jax.random.normal(k1, vis.shape) + 1j * jax.random.normal(k2, vis.shape)) * sigma_i
+    return vis + n, n
+
+
+def make_uv_observer(scene: Scene, npix: int, pixel_arcsec: float, mask_radius_arcsec: float,
+                     cov: Optional[Coverage] = None, eps: float = 1e-6):
+    """Factory for interferometer mode: the scene constants (coverage, imaging weights, PSF, fitted
+    restoring beam, predicted RMS, clean mask) are computed once for an ``npix``^2 model of
+    ``pixel_arcsec`` pixels; returns ``(fn, info)`` with
+    ``fn(image_jy_per_pixel, key, add_noise=True, clean=True) -> dict`` of numpy arrays
+    (image, dirty, model, residual, noise_image, vis) and scalars (clean_iterations, flux_recovered_jy).
+    The images are 2 npix x 2 npix (as CASA's tclean at 1024^2 for a 512^2 model)."""
+    cov = coverage(scene) if cov is None else cov
+    qmax = float(np.max(np.hypot(cov.u, cov.v)))
+    dx = np.radians(pixel_arcsec / 3600.0)
+    if qmax * dx >= 0.5:
+        raise ValueError(
+            f"pixel_arcsec = {pixel_arcsec:g} is too coarse for the longest baseline: uv mode "
+            f"needs pixel < {np.degrees(0.5 / qmax) * 3600:.3g}\" (lambda / 2 B_max)"
+        )
+    N = 2 * npix
+    pb = jnp.asarray(uvm.primary_beam((npix, npix), pixel_arcsec, scene.freq_ghz))
+    u, v = jnp.asarray(cov.u), jnp.asarray(cov.v)
+    sigma_i = jnp.asarray(cov.sigma_vis) / np.sqrt(2.0 * scene.n_channels)  # Stokes I, per part
+    w = _weights(cov, scene, N, pixel_arcsec)
+    psf = uvm.dirty_beam(w, u, v, N, dx, eps=eps)
+    beam = fit_psf(np.asarray(psf[N // 2 - 64 : N // 2 + 64, N // 2 - 64 : N // 2 + 64]), pixel_arcsec)
+    rms = predict_rms(cov, w, scene.n_channels)
+    mask = circular_mask((N, N), mask_radius_arcsec / pixel_arcsec)
+    box = 2 * int(np.ceil(mask_radius_arcsec / pixel_arcsec)) + 1
+    psf_c = psf if 2 * box <= N else uvm.dirty_beam(w, u, v, 2 * N, dx, eps=eps)
+    area = beam_area_pixels(beam, pixel_arcsec)
+
+    def fn(image, key, add_noise: bool = True, clean: bool = True) -> dict:
+        vis0 = uvm.visibilities_nufft(jnp.asarray(image) * pb, u, v, dx, eps=eps)
+        vis, nvis = _noisy_vis(vis0, sigma_i if add_noise else jnp.zeros_like(sigma_i), key)
+        dirty = uvm.dirty_image(vis, w, u, v, N, dx, eps=eps)
+        noise_img = uvm.dirty_image(nvis, w, u, v, N, dx, eps=eps) if add_noise else jnp.zeros_like(dirty)
+        if clean:
+            def residual_fn(model):  # exact major cycle: dirty image of V - V_model
+                vm = uvm.visibilities_nufft(model, u, v, dx, eps=eps)
+                return uvm.dirty_image(vis - vm, w, u, v, N, dx, eps=eps)
+
+            model, resid, nit = hogbom(dirty, psf_c, mask, scene.clean_gain, scene.clean_niter,
+                                       scene.clean_threshold_rms * rms, residual_fn=residual_fn)
+            restored = restore(model, resid, beam, pixel_arcsec)
+        else:
+            model, resid, nit, restored = jnp.zeros_like(dirty), dirty, 0, dirty
+        restored = np.asarray(restored)
+        return {"image": restored, "dirty": np.asarray(dirty), "model": np.asarray(model),
+                "residual": np.asarray(resid), "noise_image": np.asarray(noise_img), "vis": np.asarray(vis),
+                "clean_iterations": int(nit), "flux_recovered_jy": float(np.sum(restored[mask]) / area)}
+
+    info = {"beam": beam, "rms_jy_beam": rms, "coverage": cov, "psf": np.asarray(psf), "weights": np.asarray(w),
+            "mask": mask, "beam_area_pix": area}
+    return fn, info
+
+
+def observe_uv(sky: SkyModel, scene: Scene, key, cov: Optional[Coverage] = None, reason="requested",
+               eps: float = 1e-6, clean: bool = True, add_noise: bool = True):
+    """Interferometer mode (see module docstring). Image size 2 n x 2 n of the model's pixels.
+
+    ``eps``: NUFFT relative tolerance; ``clean=False`` returns the dirty image; ``add_noise=False``
+    leaves the thermal noise out (the CLEAN threshold still uses the predicted RMS). The clean
+    mask radius is ``scene.clean_mask_arcsec`` or 1.2 x the 99 %-flux radius plus one beam."""
+    cov = coverage(scene) if cov is None else cov
+    if scene.clean_mask_arcsec is not None:
+        r_mask = scene.clean_mask_arcsec
+    else:
+        q = np.max(np.hypot(cov.u, cov.v))
+        r_mask = 0.5 * _largest_scale_arcsec(sky, 0.99) * 1.2 + np.degrees(1.0 / q) * 3600.0
+    fn, info = make_uv_observer(scene, sky.npix, sky.pixel_arcsec, r_mask, cov, eps)
+    out = fn(sky.image, key, add_noise=add_noise, clean=clean)
+    tsys = noise.system_temperature(scene.freq_ghz, scene.pwv_mm, float(np.max(cov.elevation_deg)), scene.trx)
+    noise_img = out.pop("noise_image")
+    return Observation(
+        image=out.pop("image"), pixel_arcsec=sky.pixel_arcsec, freq_ghz=scene.freq_ghz, beam=info["beam"],
+        rms_jy_beam=info["rms_jy_beam"], sigma_vis_jy=cov.sigma_vis_rms, mode="uv", mode_reason=reason,
+        flux_model_jy=sky.flux_jy, flux_recovered_jy=out.pop("flux_recovered_jy"), scene=scene,
+        ra_deg=sky.ra_deg, dec_deg=scene.dec_deg,
+        extras={**out, "psf": info["psf"], "weights": info["weights"], "noise_image": noise_img,
+                "rms_measured_jy_beam": float(np.std(noise_img)), "mask_radius_arcsec": r_mask,
+                "n_visibilities": cov.n_vis, "mrs_arcsec": cov.mrs_arcsec,
+                "elevation_min_deg": float(cov.elevation_deg.min()),
+                "elevation_max_deg": float(cov.elevation_deg.max()), "tsys_k": float(tsys)},
+    )
+
+
+def observe(sky: SkyModel, scene: Scene, key=None, mode: Optional[str] = None, add_noise: bool = True) -> Observation:
+    """Observe ``sky`` with ``scene``; ``mode`` overrides ``scene.mode`` ('beam', 'uv', 'auto').
+
+    ``key`` is a JAX PRNG key (default ``jax.random.PRNGKey(0)``); ``add_noise=False`` gives the
+    noise-free observation (same beam, weights and CLEAN depth)."""
+    if not isinstance(sky, SkyModel):
+        raise ValueError("sky must be a SkyModel (image in Jy/pixel, pixel_arcsec, freq_ghz)")
+    if abs(sky.freq_ghz - scene.freq_ghz) > 1e-6 * scene.freq_ghz:
+        raise ValueError(f"sky model frequency {sky.freq_ghz:g} GHz differs from the scene's "
+                         f"{scene.freq_ghz:g} GHz")
+    key = jax.random.PRNGKey(0) if key is None else key
+    mode = scene.mode if mode is None else mode
+    if mode not in ("beam", "uv", "auto"):
+        raise ValueError(f"mode must be 'beam', 'uv' or 'auto', got {mode!r}")
+    cov = coverage(scene)
+    reason = "requested"
+    if mode == "auto":
+        mode, reason = choose_mode(sky, scene, cov)
+    if mode == "beam":
+        return observe_beam(sky, scene, key, cov, reason, add_noise=add_noise)
+    return observe_uv(sky, scene, key, cov, reason, add_noise=add_noise)
