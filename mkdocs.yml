@@ -12,4 +12,5 @@ nav:
       - Structure and dust: structure.md
       - Radiative transfer: rt.md
       - ALMA observation: observe.md
+  - Parameter scans: scan.md
   - Accuracy and speed: accuracy_speed.md
