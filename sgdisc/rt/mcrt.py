@@ -1,0 +1,482 @@
+"""Monte Carlo radiative equilibrium on a spherical-polar grid (one JAX code path, CPU and GPU).
+
+Method: Bjorkman & Wood (2001) immediate re-emission with the path-length energy estimator
+(Lucy 1999), as in RADMC-3D. Every packet carries eps = L_tot / N. Along every segment of length
+l in a cell the packet deposits its expected absorbed energy eps * rho kabs_nu * l (per species;
+tallied per unit density, so that a cell with vanishing density still gets the temperature a
+grain would have there, as in RADMC-3D); this samples optically thin cells far better than
+counting absorptions. The cell temperature is the root of
+    E_abs = m_cell 4 pi sum_f kabs_f B_f(T) dnu_f
+(inverse table uniform in log emission). At an absorption event (drawn from the extinction
+optical depth and the albedo) the packet is re-emitted at once, isotropically, with a frequency
+drawn from kabs_f dB_f/dT (the temperature-correction spectrum, table row nearest the new T,
+dithered; Walker alias sampling). Scattering is none, isotropic or Henyey-Greenstein.
+Packets only end by escaping (or by the max-steps guard), so energy is conserved by
+construction: emitted = escaped + killed. Internal heating (``heat_source``) is added to its
+cell's tally exactly; its packets are born thermalised in that cell and carry it away.
+
+Random numbers: one splitmix64 counter stream per lane (seeded from the caller's jax PRNG key);
+threefry inside the per-event loop cost more than the whole transport step on CPU.
+
+Batching: ``n_lanes`` packets are advanced together, one event (wall crossing, absorption,
+scattering or random-walk jump) per lane per iteration of a ``lax.while_loop``. A lane whose packet
+escaped or was killed is refilled at once with the next packet, so a batch never waits for its
+slowest packet. Deposits from all lanes go in with one scatter-add per iteration (lanes in the
+same cell see each other's deposits in the same iteration: the standard parallel B&W scheme).
+
+Optically thick cells: the modified random walk of Min et al. (2009, A&A 497, 155). When the
+distance R0 to the nearest wall of the cell exceeds ``mrw_gamma`` mean free paths (both at the
+packet's frequency and in the Rosseland mean), the packet jumps to a random point of the sphere
+of radius R0; the path length travelled is drawn from the first-passage distribution of diffusion,
+P(y) = 2 sum (-1)^(n+1) exp(-n^2 pi^2 y), y = D s / R0^2, D = 1/(3 rho kappa_R), and the cell
+receives eps rho kappa_P(T) s (Min et al. Eq. 13); the packet leaves thermalised (new frequency
+from the re-emission spectrum, isotropic direction).
+
+Error estimate: packet i belongs to sub-batch i mod K; the energy each sub-batch deposits gives
+sigma_E/E = std_k(K E_k)/(sqrt(K) E), propagated to T through the emission table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..grid import SphericalGrid
+from . import geometry as geo
+from .opacity import DustTables, alias_table, make_dust_tables, temperature_from_emission
+from .sources import Star, external_luminosity, star_luminosity
+
+__all__ = ["MCConfig", "MCResult", "run_mcrt"]
+
+
+class MCConfig(typing.NamedTuple):
+    """Static settings (changing them recompiles)."""
+
+    n_lanes: int = 2048
+    n_groups: int = 8  # sub-batches for the error estimate
+    mrw: bool = True
+    use_ext: bool = False
+    use_heat: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class MCResult:
+    """Monte Carlo output (numpy). Cell arrays have shape (n_species, n_r, n_theta, n_phi)."""
+
+    temperature: np.ndarray
+    t_error: np.ndarray  # 1-sigma MC error [K]
+    visits: np.ndarray  # (n_r, n_theta, n_phi) packet events in the cell
+    e_abs: np.ndarray  # absorbed energy rate per cell and species [erg/s]
+    l_emitted: float
+    l_escaped: float
+    l_killed: float
+    n_packets: int
+    n_escaped: int
+    n_killed: int
+    n_steps: int  # total lane events
+    n_iterations: int
+    sed_escaped: np.ndarray  # (n_f,) escaped luminosity per frequency bin [erg/s]
+    lam_um: np.ndarray
+
+    @property
+    def energy_error(self) -> float:
+        """|emitted - escaped - killed| / emitted (should be ~1e-12)."""
+        return abs(self.l_emitted - self.l_escaped - self.l_killed) / self.l_emitted
+
+
+def _mrw_table(n=512):
+    """y(xi) for the survival probability P(y) = 2 sum (-1)^(n+1) exp(-n^2 pi^2 y) (Min+09 Eq. 8)."""
+    y = np.geomspace(1e-5, 3.0, 4000)
+    k = np.arange(1, 400)[:, None]
+    P = 2 * np.sum((-1.0) ** (k + 1) * np.exp(-(k * np.pi) ** 2 * y[None, :]), axis=0)
+    P = np.clip(P, 0, 1)
+    xi = np.linspace(0, 1, n)
+    # P decreases with y; invert on the monotonic part
+    order = np.argsort(P)
+    yt = np.interp(xi, P[order], y[order])
+    yt[0] = -np.log(1e-12 / 2) / np.pi**2  # xi -> 0: first term
+    return yt
+
+
+_GAMMA = 0x9E3779B97F4A7C15  # splitmix64 increment (Steele, Lea & Flood 2014)
+
+
+def _uniforms(state, n: int):
+    """2n uniforms in [0, 1) (32-bit resolution) per lane from n draws of a splitmix64 counter
+    stream (state: uint64 (L,)).
+
+    Much cheaper than threefry inside a per-event loop; lane streams are seeded from the
+    caller's jax PRNG key, so a key reproduces the run exactly on a given device.
+    """
+    out = []
+    for _ in range(n):
+        state = state + jnp.uint64(_GAMMA)
+        z = state
+        z = (z ^ (z >> jnp.uint64(30))) * jnp.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> jnp.uint64(27))) * jnp.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> jnp.uint64(31))
+        out.append((z >> jnp.uint64(32)).astype(jnp.float64) * 2.3283064365386963e-10)
+        out.append((z & jnp.uint64(0xFFFFFFFF)).astype(jnp.float64) * 2.3283064365386963e-10)
+    return state, jnp.stack(out, axis=1)
+
+
+_FLAG = [None]  # traced always-true predicate of the current loop body (set in body())
+
+
+def _barrier(x):
+    """Materialise x: XLA CPU otherwise re-computes expensive producers (cell search, random
+    numbers) inside every consumer fusion. A conditional on a traced predicate is a fusion
+    boundary that XLA cannot remove (optimization_barrier is dropped before fusion on CPU)."""
+    flag = _FLAG[0]
+    if flag is None or jax.default_backend() != "cpu":
+        return x  # on GPU a conditional costs a host round trip; fusion there re-computes cheaply
+    return jax.lax.cond(flag, lambda v: v, lambda v: jax.tree_util.tree_map(jnp.zeros_like, v), x)
+
+
+def _bsearch(flat, base, n: int, val):
+    """First index i in [0, n-1] with flat[base + i] >= val (per lane)."""
+    lo = jnp.zeros_like(base)
+    hi = jnp.full_like(base, n - 1)
+    for _ in range(max(1, math.ceil(math.log2(max(n, 2)))) + 1):
+        mid = (lo + hi) // 2
+        right = flat[base + mid] < val
+        lo, hi = _barrier((jnp.where(right, mid + 1, lo), jnp.where(right, hi, mid)))
+    return jnp.minimum(lo, n - 1)
+
+
+def _temperature_of(tb: DustTables, s, e_per_g):
+    """T from emission per gram (per lane, species s): the inverse table uniform in log emis
+    (one gather pair); a power law below the table, clamped above it."""
+    n_inv = tb.inv_log_t.shape[1]
+    le = jnp.log(jnp.maximum(e_per_g, 1e-300))
+    le0 = tb.inv_le0[s]
+    x = (le - le0) / tb.inv_dle[s]
+    i = jnp.clip(jnp.floor(x), 0, n_inv - 2).astype(jnp.int32)
+    fr = jnp.clip(x - i, 0.0, 1.0)
+    flat = tb.inv_log_t.reshape(-1)
+    lt = flat[s * n_inv + i] * (1 - fr) + flat[s * n_inv + i + 1] * fr
+    # below the table: emis ~ T^slope
+    slope = (jnp.log(jnp.maximum(tb.emis[s, 1], 1e-300)) - le0) / (tb.log_t[1] - tb.log_t[0])
+    lt = jnp.where(x < 0, tb.log_t[0] + (le - le0) / slope, lt)
+    lt = jnp.clip(lt, tb.log_t[0] - 5.0, tb.log_t[-1])
+    return jnp.where(e_per_g > 0, jnp.exp(lt), 0.0)
+
+
+def _t_row(tb: DustTables, T, u):
+    """Temperature-table row for T, dithered between neighbours with uniform u."""
+    n_t = tb.log_t.shape[0]
+    dl = tb.log_t[1] - tb.log_t[0]
+    x = (jnp.log(jnp.maximum(T, 1e-30)) - tb.log_t[0]) / dl
+    i0 = jnp.floor(x)
+    row = (i0 + (u < (x - i0))).astype(jnp.int32)
+    return jnp.clip(row, 0, n_t - 1)
+
+
+def _alias_sample(prob_flat, alias_flat, base, n: int, u):
+    """Index from alias tables (Walker 1977): k = floor(u n), keep if frac < prob[k]."""
+    x = u * n
+    k = jnp.clip(jnp.floor(x).astype(jnp.int32), 0, n - 1)
+    fr = x - k
+    keep = fr < prob_flat[base + k]
+    return jnp.where(keep, k, alias_flat[base + k]).astype(jnp.int32)
+
+
+def _sample_freq(tb: DustTables, s, row, u):
+    """Re-emission frequency bin from kabs dB/dT dnu at table row ``row`` (species s)."""
+    n_t, n_f = tb.log_t.shape[0], tb.n_freq
+    return _alias_sample(tb.reemit_prob.reshape(-1), tb.reemit_alias.reshape(-1), (s * n_t + row) * n_f, n_f, u)
+
+
+def _choose(weights, u):
+    """Index chosen with probability proportional to weights (S, L)."""
+    c = jnp.cumsum(weights, axis=0)
+    tot = c[-1]
+    return jnp.sum(c < (u * tot)[None, :], axis=0).clip(0, weights.shape[0] - 1).astype(jnp.int32)
+
+
+def _mc_loop(key, n_packets, eps, rho_flat, vol_flat, tb: DustTables, g: geo.RTGrid, src, max_steps, mrw_gamma,
+             cfg: MCConfig):
+    L = cfg.n_lanes
+    S = tb.n_species
+    C = g.n_cells
+    K = cfg.n_groups
+    n_f = tb.n_freq
+    r_out = g.r_aug[-1]
+    r_start = 0.5 * g.r_aug[1]
+    mrw_y = jnp.asarray(_mrw_table())
+
+    def new_packets(U, need, next_id):
+        rank = jnp.cumsum(need) - 1
+        pid = next_id + rank
+        get = need & (pid < n_packets)
+        n_new = jnp.sum(get)
+        # source choice
+        usrc = U[:, 0]
+        d = geo.isotropic_direction(U[:, 1], U[:, 2])
+        f_star = _alias_sample(src["star_prob"], src["star_alias"], 0, n_f, U[:, 3])
+        pos = r_start * d
+        u = d
+        f = f_star
+        force = jnp.zeros(L, bool)
+        if cfg.use_ext:
+            is_ext = (usrc >= src["p_star"]) & (usrc < src["p_star"] + src["p_ext"])
+            n_hat = d
+            mu = jnp.sqrt(U[:, 4])
+            tdir = geo.isotropic_direction(U[:, 5], U[:, 6])
+            tdir = tdir - jnp.sum(tdir * n_hat, -1, keepdims=True) * n_hat
+            tdir = tdir / jnp.maximum(jnp.linalg.norm(tdir, axis=-1, keepdims=True), 1e-300)
+            u_in = -mu[:, None] * n_hat + jnp.sqrt(1 - mu * mu)[:, None] * tdir
+            f_ext = _alias_sample(src["ext_prob"], src["ext_alias"], 0, n_f, U[:, 3])
+            pos = jnp.where(is_ext[:, None], r_out * (1 - 1e-9) * n_hat, pos)
+            u = jnp.where(is_ext[:, None], u_in, u)
+            f = jnp.where(is_ext, f_ext, f)
+        if cfg.use_heat:
+            is_heat = usrc >= src["p_star"] + src["p_ext"]
+            cidx = _bsearch(src["heat_cdf"], jnp.zeros(L, jnp.int32), C, U[:, 7])
+            n_t_s = src["n_theta"]
+            n_p_s = src["n_phi"]
+            i_r = cidx // (n_t_s * n_p_s)
+            i_t = (cidx // n_p_s) % n_t_s
+            i_p = cidx % n_p_s
+            rw, tw, pw = src["r_w"], src["t_w"], src["p_w"]
+            r3 = rw[i_r] ** 3 + U[:, 8] * (rw[i_r + 1] ** 3 - rw[i_r] ** 3)
+            rr = jnp.cbrt(r3)
+            cth = jnp.cos(tw[i_t]) + U[:, 9] * (jnp.cos(tw[i_t + 1]) - jnp.cos(tw[i_t]))
+            cth = jnp.where(src["mirror"] & (U[:, 10] < 0.5), -cth, cth)
+            ph = pw[i_p] + U[:, 11] * (pw[i_p + 1] - pw[i_p])
+            sth = jnp.sqrt(jnp.maximum(1 - cth * cth, 0.0))
+            ph_pos = jnp.stack([rr * sth * jnp.cos(ph), rr * sth * jnp.sin(ph), rr * cth], -1)
+            pos = jnp.where(is_heat[:, None], ph_pos, pos)
+            force = is_heat
+        tau = -jnp.log(1.0 - U[:, 12])
+        return get, pid, pos, u, f, tau, force, n_new
+
+    def body(st):
+        _FLAG[0] = st["it"] >= 0
+        rng, U = _uniforms(st["rng"], 8)  # 16 uniforms; refilled lanes reuse them
+        U = _barrier(U)
+        pos, u, f, tau, alive, force = st["pos"], st["u"], st["f"], st["tau"], st["alive"], st["force"]
+        ir, it, ip = geo.cell_index(g, pos)
+        c = geo.flat_index(g, ir, it, ip)
+        ir, it, ip, c = _barrier((ir, it, ip, c))
+        rho_c = rho_flat[:, c]  # (S, L)
+        a_abs_s = rho_c * tb.kabs[:, f]
+        a_sca_s = rho_c * tb.ksca[:, f]
+        a_abs = jnp.sum(a_abs_s, 0)
+        a_sca = jnp.sum(a_sca_s, 0)
+        a_ext = a_abs + a_sca
+        s_wall = _barrier(geo.distance_to_cell_wall(g, pos, u, ir, it, ip))
+        s_ev = jnp.where(a_ext > 0, tau / jnp.where(a_ext > 0, a_ext, 1.0), geo._BIG)
+        s_ev = jnp.where(force, 0.0, s_ev)
+        r_now = jnp.sqrt(jnp.sum(pos * pos, -1))
+        T_c = st["T"][:, c]  # (S, L)
+        if cfg.mrw:
+            R0 = geo.distance_to_nearest_wall(g, pos, ir, it, ip)
+            row_c = _t_row(tb, T_c, 0.0)
+            a_R = jnp.sum(rho_c * jnp.take_along_axis(tb.kross, row_c, axis=1), 0)
+            kP_c = jnp.take_along_axis(tb.kplanck, row_c, axis=1)
+            do_mrw = alive & ~force & (R0 * a_ext > mrw_gamma) & (R0 * a_R > mrw_gamma) & (s_ev < s_wall)
+        else:
+            do_mrw = jnp.zeros(L, bool)
+        event = alive & ~do_mrw & (s_ev < s_wall)
+        cross = alive & ~do_mrw & ~event
+        absorb = event & (force | (U[:, 0] * a_ext < a_abs))
+        scat = event & ~absorb
+        step = jnp.where(event, s_ev, jnp.where(cross, s_wall + geo.NUDGE * jnp.maximum(r_now, r_start), 0.0))
+        pos_n = pos + step[:, None] * u
+        tau_n = jnp.where(cross, tau - a_ext * s_wall, tau)
+        # deposits (S, L)
+        s_abs = _choose(a_abs_s, U[:, 1]) if S > 1 else jnp.zeros(L, jnp.int32)
+        # path-length (Lucy 1999) deposit of the expected absorbed energy along the segment
+        seg = jnp.where(event, s_ev, jnp.where(cross, s_wall, 0.0))
+        dep = eps * tb.kabs[:, f] * seg[None, :]  # per unit density (rho cancels, as in RADMC-3D)
+        c_dep = c
+        if cfg.mrw:
+            yv = mrw_y[jnp.clip((U[:, 2] * (mrw_y.shape[0] - 1)).astype(jnp.int32), 0, mrw_y.shape[0] - 1)]
+            path = 3.0 * yv * R0 * R0 * a_R
+            dep_m = eps * kP_c * path[None, :]
+            dep = jnp.where(do_mrw[None, :], dep_m, dep)
+            w = _barrier(geo.isotropic_direction(U[:, 3], U[:, 4]))
+            pos_n = jnp.where(do_mrw[:, None], pos + (R0 * (1 - 1e-7))[:, None] * w, pos_n)
+            s_emit = jnp.where(do_mrw, _choose(dep_m * rho_c, U[:, 1]) if S > 1 else 0, s_abs)
+        else:
+            s_emit = s_abs
+        thermal = absorb | do_mrw
+        c_w = jnp.where(thermal, c, C)
+        s_idx = jnp.broadcast_to(jnp.arange(S)[:, None], (S, L))
+        c_idx = jnp.broadcast_to(jnp.where(alive, c_dep, C)[None, :], (S, L))
+        E = st["E"].at[s_idx, c_idx].add(dep)
+        grp = (st["pid"] % K).astype(jnp.int32)
+        Eg = st["Eg"].at[jnp.broadcast_to(grp[None, :], (S, L)), s_idx, c_idx].add(dep)
+        # new temperature and re-emission
+        m = vol_flat[c_w]
+        T_new = _barrier(_temperature_of(tb, s_emit, E[s_emit, c_w] / jnp.where(m > 0, m, 1.0)))
+        T_arr = st["T"].at[s_emit, c_w].set(T_new)
+        row = _t_row(tb, T_new, U[:, 5])
+        f_re = _sample_freq(tb, s_emit, row, U[:, 6])
+        d_iso = _barrier(geo.isotropic_direction(U[:, 7], U[:, 8]))
+        s_sca = _choose(a_sca_s, U[:, 1]) if S > 1 else jnp.zeros(L, jnp.int32)
+        d_sca = _barrier(geo.hg_scatter(u, tb.g[s_sca, f], U[:, 7], U[:, 8]))
+        u_n = jnp.where(thermal[:, None], d_iso, jnp.where(scat[:, None], d_sca, u))
+        f_n = jnp.where(thermal, f_re, f)
+        tau_n = jnp.where(thermal | scat, -jnp.log(1.0 - U[:, 9]), tau_n)
+        pos_n, u_n, f_n, tau_n = _barrier((pos_n, u_n, f_n, tau_n))
+        # escape / kill
+        r_n = jnp.sqrt(jnp.sum(pos_n * pos_n, -1))
+        escaped = alive & (r_n >= r_out)
+        nstep = st["nstep"] + alive
+        killed = alive & ~escaped & (nstep >= max_steps)
+        done = escaped | killed
+        sed = st["sed"].at[jnp.where(escaped, f, n_f)].add(jnp.where(escaped, eps, 0.0))
+        visits = st["visits"].at[jnp.where(alive, c, C)].add(1)
+        # refill
+        # refill finished lanes; their uniforms of this iteration were not used (escaped) or
+        # only by discarded updates (killed), so they are reused for the new packet
+        need = done | ~alive
+        get, pid_new, pos_new, u_new, f_new, tau_new, force_new, n_new = new_packets(U, need, st["next_id"])
+        get, pid_new, pos_new, u_new, f_new, tau_new, force_new = _barrier(
+            (get, pid_new, pos_new, u_new, f_new, tau_new, force_new))
+        alive_n = jnp.where(get, True, alive & ~done)
+        out = dict(
+            rng=rng,
+            pos=jnp.where(get[:, None], pos_new, pos_n),
+            u=jnp.where(get[:, None], u_new, u_n),
+            f=jnp.where(get, f_new, f_n),
+            tau=jnp.where(get, tau_new, tau_n),
+            force=jnp.where(get, force_new, False),
+            alive=alive_n,
+            pid=jnp.where(get, pid_new, st["pid"]),
+            nstep=jnp.where(get, 0, nstep),
+            next_id=st["next_id"] + n_new,
+            E=E, Eg=Eg, T=T_arr, sed=sed, visits=visits,
+            n_esc=st["n_esc"] + jnp.sum(escaped),
+            n_kill=st["n_kill"] + jnp.sum(killed),
+            n_steps=st["n_steps"] + jnp.sum(alive),
+            it=st["it"] + 1,
+        )
+        _FLAG[0] = None
+        return out
+
+    def cond(st):
+        return jnp.any(st["alive"]) | (st["next_id"] < n_packets)
+
+    rng0 = jax.random.bits(key, (L,), dtype=jnp.uint64)
+    rng0, U0 = _uniforms(rng0, 8)
+    get, pid, pos, u, f, tau, force, n_new = new_packets(U0, jnp.ones(L, bool), jnp.int64(0))
+    st = dict(
+        rng=rng0, pos=pos, u=u, f=f, tau=tau, force=force & get, alive=get, pid=pid,
+        nstep=jnp.zeros(L, jnp.int64), next_id=n_new,
+        E=src["e_heat"], Eg=jnp.broadcast_to(src["e_heat"] / K, (K, S, C + 1)), T=jnp.zeros((S, C + 1)),
+        sed=jnp.zeros(n_f + 1), visits=jnp.zeros(C + 1, jnp.int64),
+        n_esc=jnp.int64(0), n_kill=jnp.int64(0), n_steps=jnp.int64(0), it=jnp.int64(0),
+    )
+    st = jax.lax.while_loop(cond, body, st)
+    return st
+
+
+_mc_loop_jit = jax.jit(_mc_loop, static_argnames=("cfg",))
+
+
+def run_mcrt(grid: SphericalGrid, rho, opacities, star: Star | None, n_packets: int, *, key=None,
+             seed: int = 0, lam_um=None, scattering_mode: int = 1, t_ext: float = 0.0,
+             heat_source=None, max_steps: int = 100_000, mrw_gamma: float = 6.0,
+             config: MCConfig = MCConfig(), tables: DustTables | None = None) -> MCResult:
+    """Dust temperatures by Monte Carlo radiative equilibrium (Bjorkman & Wood 2001).
+
+    grid: SphericalGrid; rho: dust density (n_species, n_r, n_theta, n_phi) [g cm^-3];
+    opacities: dict or list of dicts (lam_um, kabs, ksca, g) [cm^2 per g of dust], one per species;
+    star: blackbody point source at the origin (or None); n_packets: total photon packets;
+    key / seed: PRNG key (explicit) or integer seed; lam_um: transport wavelength grid [micron];
+    scattering_mode: 0 none, 1 isotropic, 2 Henyey-Greenstein; t_ext: isotropic external
+    blackbody field [K] entering through the outer boundary; heat_source: internal luminosity
+    per cell (n_r, n_theta, n_phi) [erg/s; for a mirrored grid both hemispheres together];
+    max_steps: events per packet before it is killed (counted in ``n_killed`` / ``l_killed``);
+    mrw_gamma: modified-random-walk threshold in mean free paths (``config.mrw`` switches it);
+    config: static batching settings (``MCConfig``).
+    """
+    rho = np.asarray(rho, dtype=np.float64)
+    if rho.ndim == 3:
+        rho = rho[None]
+    if rho.shape[1:] != grid.shape:
+        raise ValueError(f"rho: shape {rho.shape} does not match grid {grid.shape} (need (n_species,) + grid.shape)")
+    if not np.all(np.isfinite(rho)) or np.any(rho < 0):
+        raise ValueError("rho must be finite and >= 0")
+    if int(n_packets) < 1:
+        raise ValueError("n_packets must be >= 1")
+    tb = tables if tables is not None else make_dust_tables(opacities, lam_um, scattering_mode)
+    if tb.n_species != rho.shape[0]:
+        raise ValueError(f"opacities: {tb.n_species} species but rho has {rho.shape[0]}")
+    g = geo.make_rt_grid(grid)
+    C = grid.n_cells
+    vol = grid.volumes.reshape(-1) * grid.hemisphere_factor
+    rho_flat = np.concatenate([rho.reshape(rho.shape[0], -1), np.zeros((rho.shape[0], 1))], axis=1)
+    vol_flat = np.concatenate([vol, [0.0]])
+    L_star, star_cdf = star_luminosity(star, tb) if star is not None else (0.0, np.linspace(0.01, 1, tb.n_freq))
+    L_ext, ext_cdf = (external_luminosity(t_ext, grid.r_walls[-1], tb) if t_ext > 0
+                      else (0.0, np.linspace(0.01, 1, tb.n_freq)))
+    if heat_source is not None:
+        q = np.asarray(heat_source, dtype=np.float64).reshape(-1)
+        if q.size != C or np.any(q < 0) or not np.all(np.isfinite(q)):
+            raise ValueError("heat_source must be finite, >= 0, with the grid's shape")
+        if np.any((q > 0) & (rho_flat[:, :C].sum(0) <= 0)):
+            raise ValueError("heat_source: cells with heating must contain dust")
+        L_heat = q.sum()
+        heat_cdf = np.cumsum(q) / max(L_heat, 1e-300)
+        # the heating is absorbed in its own cell for certain: add it to the (per unit density)
+        # tallies exactly; heat packets then only carry it away with the cell's thermal spectrum
+        rho_tot = rho_flat[:, :C].sum(0)
+        e_heat = np.zeros_like(rho_flat)
+        e_heat[:, :C] = np.where(rho_flat[:, :C] > 0, (q / np.where(rho_tot > 0, rho_tot, 1.0))[None, :], 0.0)
+    else:
+        L_heat, heat_cdf = 0.0, np.ones(C)
+        e_heat = np.zeros_like(rho_flat)
+    L_tot = L_star + L_ext + L_heat
+    if L_tot <= 0:
+        raise ValueError("no source: give a star, t_ext > 0 or a heat_source")
+    cfg = config._replace(use_ext=L_ext > 0, use_heat=L_heat > 0)
+    sp, sa = alias_table(np.diff(np.concatenate([[0.0], star_cdf])))
+    ep, ea = alias_table(np.diff(np.concatenate([[0.0], ext_cdf])))
+    src = dict(star_prob=jnp.asarray(sp), star_alias=jnp.asarray(sa), ext_prob=jnp.asarray(ep), ext_alias=jnp.asarray(ea),
+               heat_cdf=jnp.asarray(heat_cdf), e_heat=jnp.asarray(e_heat),
+               p_star=L_star / L_tot, p_ext=L_ext / L_tot, n_theta=grid.shape[1], n_phi=grid.shape[2],
+               r_w=jnp.asarray(grid.r_walls), t_w=jnp.asarray(grid.theta_walls), p_w=jnp.asarray(grid.phi_walls),
+               mirror=bool(grid.mirror))
+    if key is None:
+        key = jax.random.key(seed)
+    n = int(n_packets)
+    st = _mc_loop_jit(key, jnp.int64(n), L_tot / n, jnp.asarray(rho_flat), jnp.asarray(vol_flat), tb, g, src,
+                      jnp.int64(max_steps), jnp.float64(mrw_gamma), cfg)
+    st.pop("rng")
+    st = jax.tree_util.tree_map(np.asarray, st)
+    return _finish(st, grid, tb, rho_flat, vol_flat, L_tot, n, cfg)
+
+
+def _finish(st, grid, tb, rho_flat, vol_flat, L_tot, n, cfg) -> MCResult:
+    C = grid.n_cells
+    S = tb.n_species
+    E = st["E"][:, :C]  # per unit density: absorbed energy rate per (g cm^-3)
+    m = np.broadcast_to(vol_flat[None, :C], E.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e_pg = np.where(m > 0, E / np.where(m > 0, m, 1), 0.0)
+        T = temperature_from_emission(tb, e_pg)
+        K = cfg.n_groups
+        Ek = st["Eg"][:, :, :C] * K
+        rel = np.where(E > 0, np.std(Ek, axis=0, ddof=1) / np.sqrt(K) / np.where(E > 0, E, 1), np.inf)
+        Tp = temperature_from_emission(tb, e_pg * (1 + np.minimum(rel, 0.9)))
+        Tm = temperature_from_emission(tb, e_pg * (1 - np.minimum(rel, 0.9)))
+        terr = np.where(E > 0, 0.5 * (Tp - Tm), np.inf)
+    shape = (S,) + grid.shape
+    eps = L_tot / n
+    return MCResult(
+        temperature=T.reshape(shape), t_error=terr.reshape(shape),
+        visits=st["visits"][:C].reshape(grid.shape), e_abs=(E * rho_flat[:, :C]).reshape(shape),
+        l_emitted=float(eps * n), l_escaped=float(eps * st["n_esc"]), l_killed=float(eps * st["n_kill"]),
+        n_packets=n, n_escaped=int(st["n_esc"]), n_killed=int(st["n_kill"]),
+        n_steps=int(st["n_steps"]), n_iterations=int(st["it"]),
+        sed_escaped=st["sed"][:-1], lam_um=np.asarray(tb.lam_um),
+    )

@@ -1,0 +1,219 @@
+"""Frequency grid, Planck functions and dust opacity tables for the radiative transfer.
+
+Opacities are per gram of dust [cm^2 g^-1], one table (lam_um, kabs, ksca, g) per species, as in
+RADMC-3D's ``dustkappa_*.inp``. They are interpolated log-log onto the transport wavelength grid
+(power-law extrapolation beyond the table, constant below its shortest wavelength).
+All integrals over frequency are discrete sums with trapezoid weights dnu on that grid, so that
+emission, absorption and the stellar spectrum are mutually consistent (as in RADMC-3D).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import constants as const
+
+# Temperature table for mean opacities and re-emission spectra (log-uniform).
+T_TABLE_MIN = 0.3  # K
+T_TABLE_MAX = 3.0e4  # K
+N_T_TABLE = 1600
+N_INV = 8192  # inverse table T(emis), uniform in log emis
+
+
+def planck_nu(nu, T):
+    """B_nu(T) = (2 h nu^3 / c^2) / (exp(h nu / k T) - 1) [erg s^-1 cm^-2 Hz^-1 sr^-1]; works in numpy and jnp."""
+    xp = jnp if isinstance(nu, jax.Array) or isinstance(T, jax.Array) else np
+    T = xp.asarray(T)
+    Ts = xp.where(T > 0, T, 1.0)
+    x = const.H_PLANCK * nu / (const.K_B * Ts)
+    x = xp.minimum(x, 700.0)
+    b = 2.0 * const.H_PLANCK * nu**3 / const.C_LIGHT**2 / xp.expm1(x)
+    return xp.where(T > 0, b, 0.0)
+
+
+def dplanck_dT(nu, T):
+    """dB_nu/dT = B_nu x e^x / ((e^x - 1) T), x = h nu / k T [erg s^-1 cm^-2 Hz^-1 sr^-1 K^-1] (numpy)."""
+    x = np.minimum(const.H_PLANCK * np.asarray(nu) / (const.K_B * np.asarray(T)), 700.0)
+    return planck_nu(nu, T) * x / T / (-np.expm1(-x))
+
+
+def interp_opacity(lam_table, k_table, lam):
+    """Log-log interpolation of an opacity table; power law beyond the longest wavelength,
+    constant below the shortest; zeros stay zero."""
+    order = np.argsort(np.asarray(lam_table, dtype=np.float64))  # tables may run either way
+    lt = np.log(np.asarray(lam_table, dtype=np.float64)[order])
+    kt = np.asarray(k_table, dtype=np.float64)[order]
+    lam = np.asarray(lam, dtype=np.float64)
+    if np.all(kt > 0):
+        lk = np.log(kt)
+        out = np.exp(np.interp(np.log(lam), lt, lk))
+        if lt.size > 1:
+            slope = (lk[-1] - lk[-2]) / (lt[-1] - lt[-2])
+            long = np.log(lam) > lt[-1]
+            out[long] = np.exp(lk[-1] + slope * (np.log(lam[long]) - lt[-1]))
+        return out
+    return np.interp(np.log(lam), lt, kt)
+
+
+def nu_weights(nu):
+    """Trapezoid weights dnu for a (monotonic) frequency grid [Hz]."""
+    nu = np.asarray(nu, dtype=np.float64)
+    w = np.zeros_like(nu)
+    d = np.abs(np.diff(nu))
+    w[:-1] += 0.5 * d
+    w[1:] += 0.5 * d
+    return w
+
+
+def alias_table(p):
+    """Walker/Vose alias tables for discrete distributions p (..., n): (prob, alias).
+
+    Sampling: k = floor(u n), keep k if frac(u n) < prob[k] else alias[k] (exact, two gathers)."""
+    p = np.asarray(p, dtype=np.float64)
+    shape = p.shape
+    p = p.reshape(-1, shape[-1])
+    n = shape[-1]
+    prob = np.ones_like(p)
+    alias = np.tile(np.arange(n), (p.shape[0], 1))
+    for row in range(p.shape[0]):
+        tot = p[row].sum()
+        q = p[row] * n / tot if tot > 0 else np.ones(n)
+        small = [i for i in range(n) if q[i] < 1.0]
+        large = [i for i in range(n) if q[i] >= 1.0]
+        while small and large:
+            s_, l_ = small.pop(), large.pop()
+            prob[row, s_] = q[s_]
+            alias[row, s_] = l_
+            q[l_] = q[l_] + q[s_] - 1.0
+            (small if q[l_] < 1.0 else large).append(l_)
+        for i in small + large:
+            prob[row, i] = 1.0
+    return prob.reshape(shape), alias.reshape(shape).astype(np.int32)
+
+
+def default_wavelengths() -> np.ndarray:
+    """The MC wavelength grid of the RADMC-3D reference: 100 log points 0.1 - 1e4 micron."""
+    return np.geomspace(0.1, 1.0e4, 100)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class DustTables:
+    """Opacities on the transport grid and their temperature tables (jnp, float64).
+
+    kabs, ksca, g: (n_s, n_f); emis: (n_s, n_T) emission per gram 4 pi sum kabs B dnu
+    [erg s^-1 g^-1]; kross: (n_s, n_T) Rosseland-mean extinction; kplanck: (n_s, n_T) Planck-mean
+    absorption; reemit_cdf: (n_s, n_T, n_f) cumulative kabs dB/dT dnu (Bjorkman & Wood 2001).
+    """
+
+    lam_um: jax.Array
+    nu: jax.Array
+    dnu: jax.Array
+    kabs: jax.Array
+    ksca: jax.Array
+    g: jax.Array
+    log_t: jax.Array
+    emis: jax.Array
+    kplanck: jax.Array
+    kross: jax.Array
+    reemit_cdf: jax.Array
+    reemit_prob: jax.Array  # alias tables of kabs dB/dT dnu, (n_s, n_T, n_f)
+    reemit_alias: jax.Array
+    inv_log_t: jax.Array  # (n_s, N_INV): log T on a uniform grid in log emis
+    inv_le0: jax.Array  # (n_s,) first log emis of that grid
+    inv_dle: jax.Array  # (n_s,) its spacing
+    n_species: int = dataclasses.field(metadata=dict(static=True))
+    n_freq: int = dataclasses.field(metadata=dict(static=True))
+
+
+def _as_species_list(opacities):
+    if isinstance(opacities, dict):
+        opacities = [opacities]
+    out = []
+    for i, o in enumerate(opacities):
+        if "lam_um" not in o or "kabs" not in o:
+            raise ValueError(f"opacities[{i}] needs 'lam_um' and 'kabs' (cm^2 per g of dust)")
+        lam = np.asarray(o["lam_um"], dtype=np.float64)
+        z = np.zeros_like(lam)
+        ksca = o.get("ksca")
+        g = o.get("g")
+        out.append((lam, np.asarray(o["kabs"], dtype=np.float64),
+                    z if ksca is None else np.asarray(ksca, dtype=np.float64),
+                    z if g is None else np.asarray(g, dtype=np.float64)))
+        if np.any(out[-1][1] < 0) or np.any(out[-1][2] < 0):
+            raise ValueError(f"opacities[{i}]: kabs and ksca must be >= 0")
+    return out
+
+
+def make_dust_tables(opacities, lam_um=None, scattering_mode: int = 1) -> DustTables:
+    """Tabulate opacities (a dict or a list of dicts, one per species) on the wavelength grid.
+
+    scattering_mode: 0 no scattering (ksca ignored), 1 isotropic (g ignored), 2 Henyey-Greenstein.
+    """
+    lam = default_wavelengths() if lam_um is None else np.asarray(lam_um, dtype=np.float64)
+    if lam.ndim != 1 or lam.size < 2 or not np.all(np.diff(lam) > 0):
+        raise ValueError("lam_um must be a strictly increasing 1D array of >= 2 wavelengths [micron]")
+    if scattering_mode not in (0, 1, 2):
+        raise ValueError("scattering_mode must be 0 (none), 1 (isotropic) or 2 (Henyey-Greenstein)")
+    nu = const.C_LIGHT / (lam * 1e-4)
+    dnu = nu_weights(nu)
+    specs = _as_species_list(opacities)
+    kabs = np.stack([interp_opacity(l, ka, lam) for l, ka, _, _ in specs])
+    ksca = np.stack([interp_opacity(l, ks, lam) for l, _, ks, _ in specs])
+    g = np.stack([np.interp(np.log(lam), np.log(np.sort(l)), gg[np.argsort(l)]) for l, _, _, gg in specs])
+    if scattering_mode == 0:
+        ksca = np.zeros_like(ksca)
+    if scattering_mode < 2:
+        g = np.zeros_like(g)
+    T = np.geomspace(T_TABLE_MIN, T_TABLE_MAX, N_T_TABLE)
+    B = planck_nu(nu[None, :], T[:, None])  # (n_T, n_f)
+    x = np.minimum(const.H_PLANCK * nu[None, :] / (const.K_B * T[:, None]), 700.0)
+    dB = B * x / T[:, None] / (-np.expm1(-x))
+    emis = 4 * np.pi * np.einsum("sf,tf,f->st", kabs, B, dnu)
+    bsum = np.sum(B * dnu, axis=1)
+    kplanck = emis / (4 * np.pi * np.maximum(bsum, 1e-300))[None, :]
+    kext_r = kabs + ksca * (1.0 - g)
+    dbsum = np.sum(dB * dnu, axis=1)
+    kross = dbsum[None, :] / np.maximum(np.einsum("sf,tf,f->st", 1.0 / np.maximum(kext_r, 1e-300), dB, dnu), 1e-300)
+    w = kabs[:, None, :] * dB[None, :, :] * dnu[None, None, :]
+    cdf = np.cumsum(w, axis=2)
+    tot = cdf[:, :, -1:]
+    cdf = np.where(tot > 0, cdf / np.where(tot > 0, tot, 1.0), np.linspace(1.0 / lam.size, 1.0, lam.size)[None, None, :])
+    cdf[:, :, -1] = 1.0
+    prob, alias = alias_table(np.where(tot > 0, w, 1.0))
+    log_em = np.log(np.maximum(emis, 1e-300))
+    le0 = log_em[:, 0]
+    dle = (log_em[:, -1] - le0) / (N_INV - 1)
+    inv = np.stack([np.interp(le0[s_] + dle[s_] * np.arange(N_INV), log_em[s_], np.log(T)) for s_ in range(len(specs))])
+    return DustTables(
+        lam_um=jnp.asarray(lam), nu=jnp.asarray(nu), dnu=jnp.asarray(dnu),
+        kabs=jnp.asarray(kabs), ksca=jnp.asarray(ksca), g=jnp.asarray(g),
+        log_t=jnp.asarray(np.log(T)), emis=jnp.asarray(emis), kplanck=jnp.asarray(kplanck),
+        kross=jnp.asarray(kross), reemit_cdf=jnp.asarray(cdf),
+        reemit_prob=jnp.asarray(prob), reemit_alias=jnp.asarray(alias),
+        inv_log_t=jnp.asarray(inv), inv_le0=jnp.asarray(le0), inv_dle=jnp.asarray(dle),
+        n_species=len(specs), n_freq=lam.size,
+    )
+
+
+def temperature_from_emission(tables: DustTables, emis_per_gram):
+    """Invert emis_s(T) = 4 pi sum kabs B(T) dnu for T (n_s, ...) [K]; 0 where emis <= 0 (numpy)."""
+    e = np.asarray(emis_per_gram, dtype=np.float64)
+    logt = np.asarray(tables.log_t)
+    out = np.zeros_like(e)
+    em = np.asarray(tables.emis)
+    for s in range(e.shape[0]):
+        ls = np.log(np.maximum(em[s], 1e-300))
+        pos = e[s] > 0
+        le = np.log(np.where(pos, e[s], 1.0))
+        # power-law extrapolation below the table: emis ~ T^(4 + beta)
+        slope = (ls[1] - ls[0]) / (logt[1] - logt[0])
+        lt = np.interp(le, ls, logt)
+        low = le < ls[0]
+        lt = np.where(low, logt[0] + (le - ls[0]) / slope, lt)
+        out[s] = np.where(pos, np.exp(lt), 0.0)
+    return out
