@@ -79,8 +79,8 @@ def scipy_reference(physics, ln_omega, ln_mdot, t_irr, alpha_visc, t_min=1.0, t_
 def numpy_residual(physics):
     """The same residual as sgdisc's kernel, written per scalar in plain python/numpy: what a user
     would write for a scipy loop."""
-    from sgdisc.bell_lin_opacity import KAPPA0, RHO_EXP, T_EXP, log_crossing_temperatures
-    from sgdisc.eos import h2he_gamma_numpy
+    from sgdisc.bell_lin_opacity import KAPPA0, RHO_EXP, T_EXP, _ln_cross
+    from sgdisc.eos import _GAMMA_TABLE, _LN_T_TABLE
 
     q, g0, mu = physics.q_toomre, physics.eos.gamma, physics.eos.mu
     ln_k0 = np.log(KAPPA0)
@@ -88,13 +88,16 @@ def numpy_residual(physics):
 
     def resid(x, ln_omega, ln_mdot, t_irr, alpha_visc):
         t = math.exp(x)
-        gam = g0 if physics.eos.kind == "ideal" else float(h2he_gamma_numpy(np.array([t]))[0])
+        gam = g0 if physics.eos.kind == "ideal" else float(np.interp(x, _LN_T_TABLE, _GAMMA_TABLE))
         cs2 = gam * c.K_B * t / (mu * c.M_H)
         om = math.exp(ln_omega)
         sigma = math.sqrt(cs2) * om / (math.pi * c.G * q)
         ln_rho = math.log(om * om / (2 * math.pi * c.G * q * q))
-        if ln_omega not in bounds_cache:
-            bounds_cache[ln_omega] = np.asarray(log_crossing_temperatures(ln_rho))
+        if ln_omega not in bounds_cache:  # the 7 regime boundaries at this radius, in numpy
+            b = [_ln_cross(i, i + 1, ln_rho) for i in range(7)]
+            if b[6] < b[5]:
+                b[5] = b[6] = _ln_cross(5, 7, ln_rho)
+            bounds_cache[ln_omega] = np.maximum.accumulate(np.asarray(b))
         k = int(np.sum(x >= bounds_cache[ln_omega]))
         kap = math.exp(ln_k0[k] + RHO_EXP[k] * ln_rho + T_EXP[k] * x)
         tau = kap * sigma * (0.5 if physics.cooling == "physical" else 1.0)
@@ -140,11 +143,12 @@ def main():
 
     # reference subset: radii drawn from the grid
     rng = np.random.default_rng(1)
-    sub = rng.choice(args[0].shape[0], size=40, replace=False)
-    ridx = rng.integers(0, n_radii, size=40)
+    n_ref = 400
+    sub = rng.choice(args[0].shape[0], size=n_ref, replace=False)
+    ridx = rng.integers(0, n_radii, size=n_ref)
 
     rows = []
-    settings_list = [(16, 6), (16, 12), (32, 8), (32, 12), (64, 8), (64, 12), (64, 20), (128, 12)]
+    settings_list = [(16, 8), (16, 16), (32, 8), (32, 16), (64, 16), (128, 16)]  # (n_grid, n_iter); default (32, 16)
     for phys in (DiscPhysics.physical(), DiscPhysics.hall2016()):
         # reference roots (brentq) on the subset, using the per-radius Omega of the grid
         s = np.linspace(0, 1, n_radii)
@@ -155,7 +159,7 @@ def main():
         t_irr = np.asarray(args[2])[sub]
         av = np.asarray(args[3])[sub]
         ref_x, _ = scipy_reference(phys, ln_omega, ln_mdot, t_irr, av)
-        scipy_rate = scipy_loop_rate(phys, ln_omega, ln_mdot, t_irr, av, n=40)
+        scipy_rate = scipy_loop_rate(phys, ln_omega, ln_mdot, t_irr, av, n=200)
         for n_grid, n_iter in settings_list:
             st = SolverSettings(n_grid=n_grid, n_bisect=n_iter)
             out, compile_s, run_s = time_solver(args, phys, st, n_radii)
