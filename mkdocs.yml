@@ -12,5 +12,6 @@ nav:
       - Structure and dust: structure.md
       - Radiative transfer: rt.md
       - ALMA observation: observe.md
+  - Detectability: detect.md
   - Parameter scans: scan.md
   - Accuracy and speed: accuracy_speed.md

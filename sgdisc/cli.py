@@ -11,6 +11,7 @@ _SUBCOMMAND_MODULES = (
     "sgdisc.disc_cli",
     "sgdisc.observe.cli",
     "sgdisc.scan_cli",
+    "sgdisc.run_cli",
 )
 
 

@@ -1,0 +1,365 @@
+"""Detectability of spirals and discs in synthetic ALMA images (docs/detect.md).
+
+Four measures, computed per observation:
+
+1. **Matched-filter significance of the spiral**, S/N_spiral (noise-free, differentiable in JAX).
+   The spiral signal is the non-axisymmetric part of the sky, observed: s = B * [PB (x - <x>_phi)],
+   with <x>_phi the azimuthal average after deprojection (inclination, PA) and B the restoring beam.
+   Projected onto itself with the noise covariance C of the image:
+
+       S/N_spiral = s^T s / sqrt(s^T C s),     s^T C s = (1/N) sum_k |s~(k)|^2 P(k)
+
+   exactly, on the periodic N-pixel grid, for noise with power spectrum P(k) (numpy FFT
+   normalisation, mean_k P(k) = sigma^2, the pixel variance). Beam-mode noise is white noise
+   convolved with the beam: P(k) = sigma^2 |B~(k)|^2 / mean_k |B~|^2.
+2. **Empirical check on a noisy restored image** (as the paper judged its images): in rings of
+   deprojected radius, one beam wide, the arm-interarm contrast C(r) = <I>_arm - <I>_interarm,
+   arms and troughs being where the noise-free template s is above +f / below -f of its ring
+   maximum; detected at r if C(r) > 3 sigma; the spirals are detected if this holds over a
+   contiguous range of radii at least one beam (FWHM) wide; ``fraction`` = the share of the
+   disc's radii where it holds.
+3. **Calibration** of 2 against 1 over noise realisations: p(detected | S/N_spiral), a logistic
+   curve in ln S/N fitted to Monte Carlo fractions, stored as a small table
+   (``sgdisc/data/detect/calibration.json``, made by ``experiments/detect_calibration.py``).
+4. **Axisymmetric detection**: peak / sigma of the noise-free observed image, and the flux.
+
+Image conventions are those of :mod:`sgdisc.observe`: ``image[j, i]`` = [Dec, RA], l (East) =
+-(i - i_c) dx, m (North) = (j - j_c) dx; the disc centre defaults to the array centre
+((n - 1)/2, (n - 1)/2), where :mod:`sgdisc.rt` puts the star for even n.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .observe.beam import Beam, beam_covariance_pixels, convolve_beam
+
+__all__ = [
+    "DiscGeometry", "disc_geometry", "azimuthal_average", "nonaxisymmetric", "beam_noise_power",
+    "white_noise_power", "matched_filter_snr", "spiral_signal", "ContrastRings", "contrast_rings",
+    "arm_contrast", "spiral_check", "Calibration", "fit_calibration", "load_calibration",
+    "detection_probability", "axisymmetric_detection", "embed_centred", "CALIBRATION_FILE",
+]
+
+CALIBRATION_FILE = pathlib.Path(__file__).resolve().parent / "data" / "detect" / "calibration.json"
+FWHM_TO_SIGMA = 1.0 / np.sqrt(8.0 * np.log(2.0))
+
+
+# ------------------------------------------------------------------------------- geometry
+@dataclasses.dataclass(frozen=True, eq=False)
+class DiscGeometry:
+    """Deprojected polar coordinates of every pixel and the radial bins of the azimuthal average.
+
+    r, phi: (ny, nx) deprojected radius [arcsec] and azimuth from the major axis [rad];
+    bin_index: (ny*nx,) bin of each pixel; bin_r: (n_bins,) mean radius of each bin's pixels;
+    bin_count: (n_bins,) pixels per bin; exact: True when the bins are groups of pixels at exactly
+    the same radius (face-on, centred; the average of any axisymmetric image is then exact)."""
+
+    shape: tuple
+    pixel_arcsec: float
+    incl_deg: float
+    pa_deg: float
+    centre: tuple
+    r: np.ndarray
+    phi: np.ndarray
+    bin_index: np.ndarray
+    bin_r: np.ndarray
+    bin_count: np.ndarray
+    exact: bool
+
+
+def disc_geometry(shape, pixel_arcsec: float, incl_deg: float = 0.0, pa_deg: float = 0.0, centre=None,
+                  bin_width_pix: float = 0.5) -> DiscGeometry:
+    """Deprojected radius and azimuth of each pixel (x' along the major axis at PA east of north,
+    y' along the minor axis, deprojected y = y'/cos i) and the radial bins of the azimuthal
+    average: exact equal-radius groups when the disc is face-on and centred on a pixel corner or
+    centre, else bins ``bin_width_pix`` pixels wide in deprojected radius."""
+    ny, nx = (int(shape[0]), int(shape[1]))
+    if not 0.0 <= incl_deg < 90.0:
+        raise ValueError(f"incl_deg must lie in [0, 90), got {incl_deg}")
+    if not pixel_arcsec > 0:
+        raise ValueError("pixel_arcsec must be positive")
+    cj, ci = ((ny - 1) / 2.0, (nx - 1) / 2.0) if centre is None else (float(centre[0]), float(centre[1]))
+    j = np.arange(ny)[:, None] - cj
+    i = np.arange(nx)[None, :] - ci
+    l_ = -i * np.ones_like(j)
+    m_ = j * np.ones_like(i)
+    pa = np.radians(pa_deg)
+    xp = l_ * np.sin(pa) + m_ * np.cos(pa)
+    yp = (-l_ * np.cos(pa) + m_ * np.sin(pa)) / np.cos(np.radians(incl_deg))
+    r_pix = np.hypot(xp, yp)
+    phi = np.arctan2(yp, xp)
+    half = lambda c: abs(2 * c - round(2 * c)) < 1e-9  # noqa: E731  (centre on a pixel centre or corner)
+    exact = incl_deg == 0.0 and half(cj) and half(ci)
+    if exact:
+        key = np.round(r_pix.ravel() ** 2 * 4.0).astype(np.int64)  # (2 r)^2 is an integer
+    else:
+        key = np.floor(r_pix.ravel() / bin_width_pix).astype(np.int64)
+    uniq, idx, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    bin_r = np.bincount(idx, weights=r_pix.ravel()) / cnt
+    return DiscGeometry(shape=(ny, nx), pixel_arcsec=float(pixel_arcsec), incl_deg=float(incl_deg),
+                        pa_deg=float(pa_deg), centre=(cj, ci), r=r_pix * pixel_arcsec, phi=phi,
+                        bin_index=idx.astype(np.int32), bin_r=bin_r * pixel_arcsec, bin_count=cnt.astype(np.float64),
+                        exact=bool(exact))
+
+
+def azimuthal_average(image, geom: DiscGeometry):
+    """<I>_phi at every pixel: the mean over each radial bin, linearly interpolated in radius
+    between the bins' mean radii (exact at the nodes; pure jnp, linear in the image)."""
+    img = jnp.asarray(image)
+    sums = jax.ops.segment_sum(img.ravel(), jnp.asarray(geom.bin_index), num_segments=geom.bin_r.size)
+    prof = sums / jnp.asarray(geom.bin_count)
+    return jnp.interp(jnp.asarray(geom.r.ravel()), jnp.asarray(geom.bin_r), prof).reshape(img.shape)
+
+
+def nonaxisymmetric(image, geom: DiscGeometry):
+    """I - <I>_phi (deprojected)."""
+    return jnp.asarray(image) - azimuthal_average(image, geom)
+
+
+# --------------------------------------------------------------------------- noise power
+def _beam_ft_full(shape, beam: Beam, pixel_arcsec: float) -> np.ndarray:
+    """|B~(f)| on the full FFT grid: exp(-2 pi^2 f^T C f), f in cycles/pixel (peak-1 Gaussian of
+    covariance C in pixels; the constant 2 pi sqrt(det C) drops out of the normalised power)."""
+    c = beam_covariance_pixels(beam, pixel_arcsec)
+    fj = np.fft.fftfreq(shape[0])[:, None]
+    fi = np.fft.fftfreq(shape[1])[None, :]
+    q = c[0, 0] * fj**2 + 2 * c[0, 1] * fj * fi + c[1, 1] * fi**2
+    return np.exp(-2.0 * np.pi**2 * q)
+
+
+def beam_noise_power(shape, beam: Beam, pixel_arcsec: float, rms: float) -> np.ndarray:
+    """Power spectrum of beam-correlated noise of pixel RMS ``rms`` (white noise convolved with the
+    beam, periodic on the grid, as :func:`sgdisc.observe.correlated_noise`):
+    P(k) = rms^2 |B~(k)|^2 / mean_k |B~(k)|^2, so that mean_k P = rms^2 (Parseval)."""
+    b2 = _beam_ft_full(shape, beam, pixel_arcsec) ** 2
+    return rms**2 * b2 / b2.mean()
+
+
+def white_noise_power(shape, rms: float) -> np.ndarray:
+    """P(k) = rms^2: uncorrelated pixels."""
+    return np.full(tuple(shape), float(rms) ** 2)
+
+
+def matched_filter_snr(signal, noise_power):
+    """S/N of the template ``signal`` projected onto itself:
+    s^T s / sqrt(s^T C s), s^T C s = (1/N) sum_k |FFT(s)_k|^2 P_k (exact for stationary periodic
+    noise of power P). Pure jnp; 0 for s = 0 (gradient defined)."""
+    s = jnp.asarray(signal)
+    p = jnp.asarray(noise_power)
+    num = jnp.sum(s * s)
+    var = jnp.sum(jnp.abs(jnp.fft.fft2(s)) ** 2 * p) / s.size
+    ok = var > 0
+    return jnp.where(ok, num / jnp.sqrt(jnp.where(ok, var, 1.0)), 0.0)
+
+
+def embed_centred(image, n_out: int):
+    """Place an n x n image in the middle of an n_out x n_out zero grid (n_out - n even), as the
+    observe stage's uv mode images a model on a grid twice its size: pixel i -> i + (n_out - n)/2."""
+    img = jnp.asarray(image)
+    n = img.shape[0]
+    if n_out == n:
+        return img
+    off = (n_out - n) // 2
+    if (n_out - n) % 2:
+        raise ValueError("n_out - n must be even")
+    return jnp.zeros((n_out, n_out), img.dtype).at[off:off + n, off:off + n].set(img)
+
+
+def spiral_signal(sky, geom_sky: DiscGeometry, beam: Beam, pixel_arcsec: float, primary_beam=None, n_out=None):
+    """Noise-free observed spiral: s = B * [PB (x - <x>_phi)] in Jy/beam, from a sky image x in
+    Jy/pixel (the azimuthal average taken before the beam, so that an elliptical beam acting on an
+    axisymmetric disc does not count as a spiral). ``n_out``: the observed image's size."""
+    d = nonaxisymmetric(sky, geom_sky)
+    if primary_beam is not None:
+        d = d * jnp.asarray(primary_beam)
+    if n_out is not None:
+        d = embed_centred(d, n_out)
+    return convolve_beam(d, beam, pixel_arcsec)
+
+
+# ------------------------------------------------------------------- empirical contrast
+@dataclasses.dataclass(frozen=True, eq=False)
+class ContrastRings:
+    """Rings of deprojected radius and their arm / interarm pixel sets (from a noise-free template).
+
+    radii [arcsec]; arm_idx / arm_ring, inter_idx / inter_ring: flat pixel indices and their ring;
+    n_arm, n_inter: pixels per ring; valid: rings with both sets non-empty and inside r_max;
+    template_contrast: C(r) of the noise-free template image itself; step, beam_fwhm [arcsec]."""
+
+    radii: np.ndarray
+    arm_idx: np.ndarray
+    arm_ring: np.ndarray
+    inter_idx: np.ndarray
+    inter_ring: np.ndarray
+    n_arm: np.ndarray
+    n_inter: np.ndarray
+    valid: np.ndarray
+    step: float
+    beam_fwhm: float
+    template_contrast: np.ndarray
+
+
+def contrast_rings(template, geom: DiscGeometry, beam: Beam, r_max: float, frac: float = 0.5,
+                   step_beams: float = 0.25, min_rel_contrast: float = 0.05) -> ContrastRings:
+    """Rings every ``step_beams`` beams (FWHM = sqrt(bmaj bmin), at least one pixel) in deprojected
+    radius out to ``r_max`` [arcsec], each one beam FWHM wide; in each, arm pixels where the
+    template s > frac max|s| and interarm pixels where s < -frac max|s| (max over the ring). A ring
+    counts (``valid``) if both sets are non-empty and the template's own contrast there is at least
+    ``min_rel_contrast`` of its largest (where the model has no spiral the masks would be arbitrary
+    and pick up, e.g., the elongation of an elliptical beam)."""
+    t = np.asarray(template, dtype=np.float64).ravel()
+    r = geom.r.ravel()
+    fwhm = float(np.sqrt(beam.bmaj * beam.bmin))
+    step = max(step_beams * fwhm, geom.pixel_arcsec)
+    radii = np.arange(0.5 * fwhm, r_max + 0.5 * step, step)
+    a_idx, a_ring, i_idx, i_ring = [], [], [], []
+    order = np.argsort(r)
+    rs = r[order]
+    for k, rc in enumerate(radii):
+        lo, hi = np.searchsorted(rs, [rc - 0.5 * fwhm, rc + 0.5 * fwhm])
+        pix = order[lo:hi]
+        if pix.size == 0:
+            continue
+        tv = t[pix]
+        tmax = np.max(np.abs(tv))
+        if tmax <= 0:
+            continue
+        arm = pix[tv > frac * tmax]
+        inter = pix[tv < -frac * tmax]
+        a_idx.append(arm); a_ring.append(np.full(arm.size, k))
+        i_idx.append(inter); i_ring.append(np.full(inter.size, k))
+    cat = lambda xs: np.concatenate(xs) if xs else np.zeros(0, np.int64)  # noqa: E731
+    a_idx, a_ring, i_idx, i_ring = cat(a_idx), cat(a_ring), cat(i_idx), cat(i_ring)
+    n_arm = np.bincount(a_ring, minlength=radii.size).astype(float)
+    n_inter = np.bincount(i_ring, minlength=radii.size).astype(float)
+    rings = ContrastRings(radii=radii, arm_idx=a_idx, arm_ring=a_ring, inter_idx=i_idx, inter_ring=i_ring,
+                          n_arm=n_arm, n_inter=n_inter, valid=(n_arm > 0) & (n_inter > 0), step=step,
+                          beam_fwhm=fwhm, template_contrast=np.zeros(radii.size))
+    ct = np.nan_to_num(arm_contrast(t.reshape(geom.shape), rings), nan=0.0)
+    valid = rings.valid & (ct > 0) & (ct >= min_rel_contrast * max(ct.max(), 0.0))
+    return dataclasses.replace(rings, valid=valid, template_contrast=ct)
+
+
+def arm_contrast(image, rings: ContrastRings) -> np.ndarray:
+    """C(r) = mean of the image over the ring's arm pixels - mean over its interarm pixels
+    (NaN where a ring has no arm or no interarm pixel). ``image`` may be (..., ny, nx)."""
+    img = np.asarray(image, dtype=np.float64)
+    flat = img.reshape(img.shape[:-2] + (-1,))
+    nr = rings.radii.size
+
+    def ring_mean(idx, ring, n):
+        vals = flat[..., idx].reshape(-1, idx.size)
+        out = np.stack([np.bincount(ring, weights=v, minlength=nr) for v in vals])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return out.reshape(flat.shape[:-1] + (nr,)) / n
+
+    c = ring_mean(rings.arm_idx, rings.arm_ring, rings.n_arm) - ring_mean(rings.inter_idx, rings.inter_ring, rings.n_inter)
+    return np.where(rings.valid, c, np.nan)
+
+
+def _longest_run(mask: np.ndarray) -> int:
+    """Length of the longest run of True along the last axis."""
+    best = np.zeros(mask.shape[:-1], int)
+    cur = np.zeros(mask.shape[:-1], int)
+    for k in range(mask.shape[-1]):
+        cur = np.where(mask[..., k], cur + 1, 0)
+        best = np.maximum(best, cur)
+    return best
+
+
+def spiral_check(image, rings: ContrastRings, rms: float, n_sigma: float = 3.0) -> dict:
+    """The paper-like verdict on a (noisy, restored) image: detected where C(r) > n_sigma rms over
+    a contiguous range of radii >= one beam FWHM. Returns detected (bool), fraction (share of the
+    valid rings where C > n_sigma rms), run_arcsec (longest such range) and contrast C(r)."""
+    c = arm_contrast(image, rings)
+    above = np.where(rings.valid, np.nan_to_num(c, nan=-np.inf) > n_sigma * rms, False)
+    run = _longest_run(above) * rings.step
+    n_valid = max(int(rings.valid.sum()), 1)
+    return {"detected": run >= rings.beam_fwhm - 1e-12, "fraction": above.sum(axis=-1) / n_valid,
+            "run_arcsec": run, "contrast": c}
+
+
+# -------------------------------------------------------------------------- calibration
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """p(detected | S/N_spiral) = 1 / (1 + exp(-(ln S/N - ln snr50) / width)), and the table
+    (snr, p) it is stored as; ``source`` says how it was made."""
+
+    snr50: float
+    width: float
+    snr: tuple
+    p: tuple
+    source: str = ""
+
+    def probability(self, snr):
+        """Interpolated in ln S/N from the table (0 below, 1 above its range)."""
+        s = np.log(np.maximum(np.asarray(snr, dtype=np.float64), 1e-300))
+        return np.interp(s, np.log(np.asarray(self.snr)), np.asarray(self.p), left=0.0, right=1.0)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _logistic(x, x0, w):
+    return 1.0 / (1.0 + np.exp(-(x - x0) / w))
+
+
+def fit_calibration(snr, detected_fraction, n_trials, source: str = "") -> Calibration:
+    """Maximum-likelihood logistic fit in ln S/N to binomial detection fractions (k of n trials at
+    each S/N), tabulated on 61 log-spaced S/N values around the transition."""
+    from scipy.optimize import minimize
+
+    x = np.log(np.asarray(snr, dtype=np.float64))
+    f = np.asarray(detected_fraction, dtype=np.float64)
+    n = np.broadcast_to(np.asarray(n_trials, dtype=np.float64), f.shape)
+    k = f * n
+
+    def nll(p):
+        pr = np.clip(_logistic(x, p[0], np.exp(p[1])), 1e-12, 1 - 1e-12)
+        return -np.sum(k * np.log(pr) + (n - k) * np.log(1 - pr))
+
+    i50 = int(np.argmin(np.abs(f - 0.5)))
+    sol = minimize(nll, [x[i50], np.log(0.3)], method="Nelder-Mead", options={"xatol": 1e-8, "fatol": 1e-10})
+    x0, w = float(sol.x[0]), float(np.exp(sol.x[1]))
+    grid = np.linspace(x0 - 8 * w, x0 + 8 * w, 61)
+    p = _logistic(grid, x0, w)
+    p[0], p[-1] = 0.0, 1.0
+    return Calibration(snr50=float(np.exp(x0)), width=w, snr=tuple(np.exp(grid).tolist()), p=tuple(p.tolist()),
+                       source=source)
+
+
+def load_calibration(path=None) -> Calibration | None:
+    """The stored calibration (None if the file does not exist yet)."""
+    path = pathlib.Path(path) if path is not None else CALIBRATION_FILE
+    if not path.exists():
+        return None
+    d = json.loads(path.read_text())
+    return Calibration(snr50=d["snr50"], width=d["width"], snr=tuple(d["snr"]), p=tuple(d["p"]),
+                       source=d.get("source", ""))
+
+
+def detection_probability(snr, calibration: Calibration | None = None):
+    """p(detected) for S/N_spiral from the stored calibration table."""
+    cal = calibration if calibration is not None else load_calibration()
+    if cal is None:
+        raise ValueError("calibration: no calibration table; run experiments/detect_calibration.py")
+    return cal.probability(snr)
+
+
+# -------------------------------------------------------------------------- axisymmetric
+def axisymmetric_detection(noiseless_image, rms: float, beam_area_pix: float, noisy_image=None) -> dict:
+    """peak/sigma of the noise-free observed image [Jy/beam] and the image flux
+    sum(I) / (beam area in pixels) [Jy]; with ``noisy_image`` also its peak/sigma."""
+    img = np.asarray(noiseless_image)
+    out = {"peak_jy_beam": float(img.max()), "peak_snr": float(img.max() / rms),
+           "flux_image_jy": float(img.sum() / beam_area_pix), "detected": bool(img.max() > 3.0 * rms)}
+    if noisy_image is not None:
+        out["peak_snr_noisy"] = float(np.max(noisy_image) / rms)
+    return out

@@ -1,0 +1,611 @@
+"""The main job: one scene through the whole chain (``sgdisc run``; docs/detect.md).
+
+disc (Q = 2 solver) -> 3D structure + dust -> dust temperatures -> ray-traced images (Jy/pixel)
+-> synthetic ALMA observation (Jy/beam) -> detectability (S/N_spiral, p(detected), arm-interarm
+check, peak/sigma, flux). Outputs in ``output.dir``: model.h5, sky_<freq>GHz.fits,
+obs_<freq>GHz.fits, preview_<freq>GHz.png and summary.json.
+
+    from sgdisc import pipeline
+    cfg = pipeline.load_config("examples/default_scene.toml")   # or pipeline.default_config()
+    summary = pipeline.run(cfg, out_dir="run1")
+
+The configuration is a nested dict (TOML tables): ``[star]``, ``[disc]``, ``[spiral]``, ``[dust]``,
+``[rt]``, ``[scene]``, ``[output]`` and the top-level keys ``fidelity`` and ``seed``. Unknown keys
+and bad values raise ``ValueError`` naming the key. The built-in default is the disc of Hall et
+al. (2016) Fig. 6.8a (1 Msun, R = 100 au, Mdot = 2.8e-7 Msun/yr, m = 10) at 140 pc, observed at
+220 and 680 GHz with C40-8 for 1 h.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import pathlib
+import time
+import tomllib
+
+import numpy as np
+
+__all__ = ["DEFAULT_CONFIG", "default_config", "load_config", "validate_config", "choose_fidelity", "run",
+           "PAPER_PWV_MM"]
+
+# Hall et al. 2016 ch. 7: PWV per band centre [mm] (sgdisc.observe.PAPER_BANDS)
+PAPER_PWV_MM = {220.0: 2.784, 345.0: 1.262, 460.0: 1.262, 680.0: 0.472}
+DEFAULT_PWV_MM = 1.262  # for frequencies the paper did not use
+
+DEFAULT_CONFIG = {
+    "fidelity": "auto",
+    "seed": 0,
+    "star": {"mass_msun": 1.0, "radius_rsun": 2.325, "teff_k": 4350.0},
+    "disc": {"mdot_msun_yr": 2.8e-7, "r_out_au": 100.0, "r_in_au": 1.0, "t_irr_k": 0.0, "preset": "physical",
+             "alpha_visc": 0.01},
+    "spiral": {"m": 10, "a_au": 13.5, "b": 0.38, "amplitude": "alpha"},
+    "dust": {"a_max_um": 2000.0, "n_sizes": 20, "trapping": False},
+    "rt": {"temperature": "semi-analytic", "n_photons": 100000},
+    "scene": {"freq_ghz": [220.0, 680.0], "distance_pc": 140.0, "inclination_deg": 0.0, "pa_deg": 0.0,
+              "array": "C40-8", "time_s": 3600.0, "pwv_mm": "paper", "dec_deg": -24.0,
+              "weighting": "briggs:0.5", "mode": "auto"},
+    "output": {"dir": "sgdisc_run"},
+}
+TOP_LEVEL = ("fidelity", "seed")
+FIDELITIES = ("auto", "max")
+TEMPERATURES = ("semi-analytic", "mcrt-2d", "mcrt-3d")
+
+
+def default_config() -> dict:
+    """A deep copy of the built-in default scene (Hall et al. 2016 Fig. 6.8a)."""
+    return copy.deepcopy(DEFAULT_CONFIG)
+
+
+# ---------------------------------------------------------------------------- validation
+def _num(where, v, *, positive=False, nonneg=False, lo=None, hi=None, integer=False):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"{where}: must be a number, got {v!r}")
+    if integer and (not isinstance(v, int) and not float(v).is_integer()):
+        raise ValueError(f"{where}: must be an integer, got {v!r}")
+    v = int(v) if integer else float(v)
+    if not math.isfinite(v):
+        raise ValueError(f"{where}: must be finite, got {v!r}")
+    if positive and not v > 0:
+        raise ValueError(f"{where}: must be positive, got {v!r}")
+    if nonneg and v < 0:
+        raise ValueError(f"{where}: must be >= 0, got {v!r}")
+    if lo is not None and v < lo:
+        raise ValueError(f"{where}: must be >= {lo}, got {v!r}")
+    if hi is not None and v > hi:
+        raise ValueError(f"{where}: must be <= {hi}, got {v!r}")
+    return v
+
+
+def _choice(where, v, options):
+    if not isinstance(v, str) or v not in options:
+        raise ValueError(f"{where}: must be one of {list(options)}, got {v!r}")
+    return v
+
+
+def _str(where, v):
+    if not isinstance(v, str) or not v:
+        raise ValueError(f"{where}: must be a non-empty string, got {v!r}")
+    return v
+
+
+def _check_value(section, key, v, cfg):
+    w = f"{section}.{key}"
+    if section == "star":
+        return _num(w, v, positive=True)
+    if section == "disc":
+        if key == "preset":
+            return _choice(w, v, ("physical", "hall2016"))
+        if key in ("t_irr_k", "alpha_visc"):
+            return _num(w, v, nonneg=True)
+        return _num(w, v, positive=True)
+    if section == "spiral":
+        if key == "m":
+            if v == "auto":
+                return v
+            return _num(w, v, integer=True, lo=1)
+        if key == "amplitude":
+            return _choice(w, v, ("alpha", "beta", "fixed_beta"))
+        return _num(w, v, positive=True)
+    if section == "dust":
+        if key == "trapping":
+            if not isinstance(v, bool):
+                raise ValueError(f"{w}: must be true or false, got {v!r}")
+            return v
+        if key == "n_sizes":
+            return _num(w, v, integer=True, lo=1, hi=200)
+        return _num(w, v, positive=True)
+    if section == "rt":
+        if key == "temperature":
+            return _choice(w, v, TEMPERATURES)
+        return _num(w, v, integer=True, lo=1000)
+    if section == "scene":
+        if key == "freq_ghz":
+            vals = v if isinstance(v, list) else [v]
+            if not vals:
+                raise ValueError(f"{w}: must list at least one frequency")
+            return [_num(f"{w}[{i}]", x, lo=35.0, hi=950.0) for i, x in enumerate(vals)]
+        if key == "pwv_mm":
+            if v == "paper":
+                return v
+            if isinstance(v, list):
+                return [_num(f"{w}[{i}]", x, positive=True) for i, x in enumerate(v)]
+            return _num(w, v, positive=True)
+        if key == "inclination_deg":
+            return _num(w, v, lo=0.0, hi=89.0)
+        if key == "pa_deg":
+            return _num(w, v)
+        if key == "dec_deg":
+            return _num(w, v, lo=-90.0, hi=90.0)
+        if key in ("array", "weighting"):
+            return _str(w, v)
+        if key == "mode":
+            return _choice(w, v, ("auto", "beam", "uv"))
+        return _num(w, v, positive=True)
+    if section == "output":
+        return _str(w, v)
+    raise ValueError(f"{w}: unknown key")  # pragma: no cover
+
+
+def validate_config(doc: dict) -> dict:
+    """Defaults filled in, every key and value checked (``ValueError`` naming ``section.key``)."""
+    if not isinstance(doc, dict):
+        raise ValueError("config: must be a table")
+    cfg = default_config()
+    for k, v in doc.items():
+        if k in TOP_LEVEL:
+            if k == "fidelity":
+                cfg[k] = _choice("fidelity", v, FIDELITIES)
+            else:
+                cfg[k] = _num("seed", v, integer=True, nonneg=True)
+            continue
+        if k not in DEFAULT_CONFIG:
+            raise ValueError(f"{k}: unknown key (allowed: {', '.join(list(TOP_LEVEL) + [s for s in DEFAULT_CONFIG if s not in TOP_LEVEL])})")
+        if not isinstance(v, dict):
+            raise ValueError(f"{k}: must be a table [{k}]")
+        for kk, vv in v.items():
+            if kk not in DEFAULT_CONFIG[k]:
+                raise ValueError(f"{k}.{kk}: unknown key (allowed in [{k}]: {', '.join(DEFAULT_CONFIG[k])})")
+            cfg[k][kk] = _check_value(k, kk, vv, cfg)
+    d = cfg["disc"]
+    if d["r_out_au"] <= d["r_in_au"]:
+        raise ValueError(f"disc.r_out_au: must exceed disc.r_in_au ({d['r_in_au']:g}), got {d['r_out_au']:g}")
+    pw = cfg["scene"]["pwv_mm"]
+    if isinstance(pw, list) and len(pw) != len(cfg["scene"]["freq_ghz"]):
+        raise ValueError(f"scene.pwv_mm: {len(pw)} values for {len(cfg['scene']['freq_ghz'])} frequencies")
+    # scene-level checks by the observe stage (array name, weighting, band range)
+    for f in cfg["scene"]["freq_ghz"]:
+        try:
+            _scene(cfg, f)
+        except ValueError as exc:
+            msg = str(exc)
+            key = next((k for k in ("array", "weighting", "dec_deg", "time_s", "pwv_mm") if k in msg), "freq_ghz")
+            raise ValueError(f"scene.{key}: {msg}") from None
+    return cfg
+
+
+def load_config(source) -> dict:
+    """Read and validate a TOML config (a path, or None for the default scene)."""
+    if source is None:
+        return validate_config({})
+    path = pathlib.Path(source)
+    if not path.is_file():
+        raise ValueError(f"config: file {str(source)!r} not found")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"config: {source}: invalid TOML ({exc})") from None
+    return validate_config(doc)
+
+
+def _pwv(cfg, freq):
+    pw = cfg["scene"]["pwv_mm"]
+    if pw == "paper":
+        return PAPER_PWV_MM.get(float(freq), DEFAULT_PWV_MM)
+    if isinstance(pw, list):
+        return pw[cfg["scene"]["freq_ghz"].index(freq)]
+    return pw
+
+
+def _scene(cfg, freq, mode=None):
+    from .observe import Scene
+
+    s = cfg["scene"]
+    return Scene(freq_ghz=freq, array=s["array"], time_s=s["time_s"], pwv_mm=_pwv(cfg, freq), dec_deg=s["dec_deg"],
+                 weighting=s["weighting"], mode=mode or s["mode"], distance_pc=s["distance_pc"])
+
+
+# ------------------------------------------------------------------------------ fidelity
+def _fft_even(n):
+    from .observe.beam import fft_size
+
+    n = fft_size(int(math.ceil(n)))
+    while n % 2:
+        n = fft_size(n + 1)
+    return n
+
+
+def choose_fidelity(cfg: dict, beams: dict, qmax: dict, r_edge_au: float) -> dict:
+    """What to model for this scene, each choice with its reason.
+
+    beams: freq -> Beam (predicted for the scene's array/weighting); qmax: freq -> longest
+    baseline [wavelengths]; r_edge_au: outer edge of the disc's gas (truncation)."""
+    fid = cfg["fidelity"]
+    d_pc = cfg["scene"]["distance_pc"]
+    choice = {}
+    bmin = min(b.bmin for b in beams.values())
+    fmin = min(beams, key=lambda f: beams[f].bmin)
+    # temperature model
+    if fid == "max":
+        t_model = "mcrt-3d"
+        why = "fidelity='max' forces the full chain: Monte Carlo on the full 3D density"
+    else:
+        t_model = cfg["rt"]["temperature"]
+        why = (f"rt.temperature = {t_model!r} (auto keeps the configured model; the default semi-analytic "
+               "model is the disc solver's own midplane temperature, vertically isothermal, as the Q = 2 "
+               "model assumes; see docs/rt.md)")
+    choice["temperature"] = {"value": t_model, "reason": why}
+    # packets (MC only)
+    if t_model != "semi-analytic":
+        n_ph = int(cfg["rt"]["n_photons"])
+        choice["n_photons"] = {"value": n_ph, "reason": "rt.n_photons (MC temperature error ~1 % at 1e5 packets "
+                                                        "on the reference disc, docs/rt.md)"}
+    # dust sizes
+    n_sizes = int(cfg["dust"]["n_sizes"])
+    if fid == "auto" and t_model == "semi-analytic" and not cfg["dust"]["trapping"]:
+        choice["n_sizes"] = {"value": 1, "reason": (
+            "well-mixed dust at one temperature for all sizes: the image depends only on "
+            "sum_i rho_i kappa_i = rho_d <kappa>, which the mass-weighted bin opacities preserve exactly, so one "
+            f"size bin gives the same image as {n_sizes}")}
+    else:
+        choice["n_sizes"] = {"value": n_sizes, "reason": ("dust.n_sizes: sizes differ in temperature or in "
+                                                          "spatial distribution (trapping / MC)" if fid == "auto"
+                                                          else "fidelity='max': dust.n_sizes as configured")}
+    # grid: cells below beam/2 (auto) or beam/3 (max) at the outer edge
+    beam_au = bmin * d_pc
+    per_beam = 3.0 if fid == "max" else 1.0
+    choice["grid_beam_au"] = {"value": beam_au * 3.0 / per_beam, "reason": (
+        f"finest beam (bmin {bmin:.4g}\" at {fmin:g} GHz) = {beam_au:.3g} au at {d_pc:g} pc: cells at the outer "
+        f"edge kept below {'beam/3' if fid == 'max' else 'one beam'} in r and phi (sgdisc.grid.choose_grid "
+        "beam_au), on top of the default 8 cells per arm spacing in r and 12 per arm in phi")}
+    # image: pixel from the beam and, in uv mode, lambda/(2 B_max); field = 2.3 x disc radius
+    pix_beam = bmin / 5.0
+    pix_uv = min(np.degrees(1.0 / (2.2 * q)) * 3600.0 for q in qmax.values())
+    pix = min(pix_beam, pix_uv)
+    bmaj = max(b.bmaj for b in beams.values())
+    field = 2.0 * (1.15 * r_edge_au / d_pc + 2.0 * bmaj)
+    npix = _fft_even(field / pix)
+    choice["image"] = {"value": {"pixel_arcsec": pix, "npix": npix}, "reason": (
+        f"pixel = min(bmin/5 = {pix_beam:.3g}\", lambda/(2.2 B_max) = {pix_uv:.3g}\" for uv imaging); field "
+        f"{npix} px = 2 x (1.15 x disc radius ({r_edge_au:.3g} au) + 2 bmaj) so that the beam-convolved disc "
+        "stays inside; one camera for all frequencies")}
+    mode = "uv" if fid == "max" else cfg["scene"]["mode"]
+    choice["mode"] = {"value": mode, "reason": ("fidelity='max' forces interferometer mode" if fid == "max" else
+                                                f"scene.mode = {mode!r}" + (" (observe's auto mode decides per frequency "
+                                                                            "from the flux at the MRS baseline)" if mode == "auto" else ""))}
+    return choice
+
+
+# ------------------------------------------------------------------------------- outputs
+def _contour_levels(peak, rms):
+    """3 sigma multiples: 3, 6, 9 ... sigma (every k-th multiple so that at most 10 levels)."""
+    if not (rms > 0 and peak > 3 * rms):
+        return []
+    n = int(peak / (3 * rms))
+    step = max(1, int(math.ceil(n / 10)))
+    return [3 * rms * k for k in range(1, n + 1, step)]
+
+
+def _preview(path, sky, obs, pixel_arcsec, rms, beam, title):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4.6))
+    for a, img, lab in ((ax[0], sky * 1e3, "sky model [mJy/pixel]"), (ax[1], obs * 1e3, "observed [mJy/beam]")):
+        n = img.shape[0]
+        h = n * pixel_arcsec / 2
+        ext = (h, -h, -h, h)
+        im = a.imshow(img, origin="lower", extent=ext, cmap="inferno",
+                      vmin=0 if lab.startswith("sky") else None)
+        plt.colorbar(im, ax=a, fraction=0.046, label=lab)
+        a.set_xlabel("ΔRA [arcsec]")
+        a.set_ylabel("ΔDec [arcsec]")
+    lev = _contour_levels(float(np.max(obs)), rms)
+    n = obs.shape[0]
+    h = n * pixel_arcsec / 2
+    if lev:
+        ax[1].contour(obs * 1e3, levels=np.array(lev) * 1e3, colors="w", linewidths=0.5, origin="lower",
+                      extent=(h, -h, -h, h))
+    from matplotlib.patches import Ellipse
+
+    ax[1].add_patch(Ellipse((0.8 * h, -0.8 * h), beam.bmin, beam.bmaj, angle=-beam.bpa, color="c"))
+    ax[1].set_title(f"contours: 3σ multiples (σ = {rms * 1e6:.3g} µJy/beam)", fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------------------------- run
+def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log=print, stop_after=None) -> dict:
+    """Run one scene through the chain; returns the summary dict (also written to summary.json).
+
+    ``stop_after="images"`` stops after ray tracing (nothing written) and returns the state instead:
+    profile, model, fidelity, scenes, beams, freqs, images (n_freq, npix, npix) [Jy/pixel],
+    pixel_arcsec, r_edge_au, timings (used by the calibration and figure scripts)."""
+    if stop_after not in (None, "images"):
+        raise ValueError(f"stop_after must be None or 'images', got {stop_after!r}")
+    import jax
+
+    from . import constants as const
+    from . import detect, dust as _dust, io, rt, structure
+    from .disc import disc_mass, fragmentation_radius, fragments, solve_disc
+    from .observe import SkyModel, coverage, observe, write_observation, write_sky_model
+    from .observe import uv as uvm
+    from .observe.beam import beam_area_pixels
+    from .observe.simulate import _weights, predict_beam, predict_rms
+
+    cfg = validate_config(cfg if cfg is not None else {})
+    out = pathlib.Path(out_dir if out_dir is not None else cfg["output"]["dir"])
+    if write and stop_after is None:
+        out.mkdir(parents=True, exist_ok=True)
+    log = log or (lambda *a, **k: None)
+    timings = {}
+    t_all = time.perf_counter()
+
+    def tick(name, t0):
+        timings[name] = round(time.perf_counter() - t0, 3)
+        log(f"  {name:<12s} {timings[name]:8.2f} s")
+
+    # 1. disc
+    t0 = time.perf_counter()
+    d, s, st = cfg["disc"], cfg["scene"], cfg["star"]
+    prof = solve_disc(d["mdot_msun_yr"], d["r_out_au"], mstar=st["mass_msun"], t_irr=d["t_irr_k"],
+                      r_in=d["r_in_au"], alpha_visc=d["alpha_visc"], preset=d["preset"])
+    m_disc = float(disc_mass(prof)) / const.M_SUN
+    sig = np.asarray(prof.sigma)
+    if not np.any(sig > 0):
+        raise ValueError("disc: the solver found no disc (Sigma = 0 everywhere) for these parameters")
+    r_edge_au = float(np.asarray(prof.r)[np.nonzero(sig > 0)[0][-1]]) / const.AU
+    tick("disc", t0)
+
+    # 2. scene constants (beam per frequency) -> fidelity
+    t0 = time.perf_counter()
+    freqs = [float(f) for f in s["freq_ghz"]]
+    scenes, covs, beams, qmax = {}, {}, {}, {}
+    for f in freqs:
+        sc = _scene(cfg, f)
+        cov = coverage(sc)
+        w = _weights(cov, sc, 256, 0.01)
+        scenes[f], covs[f] = sc, cov
+        beams[f] = predict_beam(cov, w)
+        qmax[f] = float(np.max(np.hypot(cov.u, cov.v)))
+    fid = choose_fidelity(cfg, beams, qmax, r_edge_au)
+    tick("scene", t0)
+
+    # 3. structure
+    t0 = time.perf_counter()
+    m_arms = cfg["spiral"]["m"]
+    spiral = structure.make_spiral_params(m=m_arms, a=cfg["spiral"]["a_au"], b=cfg["spiral"]["b"],
+                                          amplitude=cfg["spiral"]["amplitude"])
+    dustp = _dust.make_dust_params(a_max=cfg["dust"]["a_max_um"], n_dust=int(fid["n_sizes"]["value"]),
+                                   mode="trapping" if cfg["dust"]["trapping"] else "mixed")
+    model = structure.build_disc_model(prof, spiral=spiral, dust=dustp, beam_au=fid["grid_beam_au"]["value"])
+    tick("structure", t0)
+
+    # 4. temperatures
+    t0 = time.perf_counter()
+    star = rt.Star(st["radius_rsun"] * const.R_SUN, st["teff_k"], st["mass_msun"] * const.M_SUN)
+    kabs, ksca, g, lam = model.dust_opacities()
+    opac = [dict(lam_um=lam, kabs=kabs[i], ksca=ksca[i], g=g[i]) for i in range(kabs.shape[0])]
+    t_model = fid["temperature"]["value"]
+    if t_model == "semi-analytic":
+        T = rt.dust_temperature(t_model, model.grid, rho=model.rho_dust, profile=prof, t_irr=d["t_irr_k"])
+    else:
+        T = rt.dust_temperature(t_model, model.grid, rho=model.rho_dust, opacities=opac, star=star,
+                                t_irr=d["t_irr_k"], n_packets=int(fid["n_photons"]["value"]), seed=int(cfg["seed"]))
+    temperature = np.asarray(T.temperature)
+    tick("temperature", t0)
+
+    # 5. images (one camera for all frequencies)
+    t0 = time.perf_counter()
+    pix = fid["image"]["value"]["pixel_arcsec"]
+    npix = fid["image"]["value"]["npix"]
+    cam = rt.make_camera(model.grid, npix, pixel_arcsec=pix, distance_pc=s["distance_pc"],
+                         incl_deg=s["inclination_deg"], pa_deg=s["pa_deg"])
+    imgs = np.asarray(rt.render_image(cam, model.rho_dust, temperature, opac, freq_ghz=freqs, star=star))
+    tick("images", t0)
+    if stop_after == "images":
+        return {"profile": prof, "model": model, "fidelity": fid, "scenes": scenes, "beams": beams, "freqs": freqs,
+                "images": imgs, "pixel_arcsec": pix, "r_edge_au": r_edge_au, "timings": timings, "config": cfg,
+                "star": star, "temperature": temperature}
+
+    # 6. observations and 7. detectability
+    t_obs = t_det = 0.0
+    cal = detect.load_calibration()
+    geom_sky = detect.disc_geometry((npix, npix), pix, s["inclination_deg"], s["pa_deg"])
+    per_freq = {}
+    key = jax.random.PRNGKey(int(cfg["seed"]))
+    for k, f in enumerate(freqs):
+        t0 = time.perf_counter()
+        sky = SkyModel(imgs[k], pixel_arcsec=pix, freq_ghz=f, dec_deg=s["dec_deg"])
+        mode = fid["mode"]["value"]
+        kf = jax.random.fold_in(key, k)
+        obs = observe(sky, scenes[f], kf, mode=mode)
+        obs0 = observe(sky, scenes[f], kf, mode=obs.mode, add_noise=False)
+        t_obs += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        n_out = obs.image.shape[0]
+        pb = uvm.primary_beam((npix, npix), pix, f)
+        sig_img = np.asarray(detect.spiral_signal(sky.image, geom_sky, obs.beam, pix, pb, n_out=n_out))
+        P = detect.beam_noise_power((n_out, n_out), obs.beam, pix, obs.rms_jy_beam)
+        snr = float(detect.matched_filter_snr(sig_img, P))
+        geom_obs = detect.disc_geometry((n_out, n_out), pix, s["inclination_deg"], s["pa_deg"])
+        rings = detect.contrast_rings(sig_img, geom_obs, obs.beam, r_max=r_edge_au / s["distance_pc"])
+        chk = detect.spiral_check(obs.image, rings, obs.rms_jy_beam)
+        chk0 = detect.spiral_check(obs0.image, rings, obs.rms_jy_beam)
+        area = beam_area_pixels(obs.beam, pix)
+        axi = detect.axisymmetric_detection(obs0.image, obs.rms_jy_beam, area, obs.image)
+        p_det = float(cal.probability(snr)) if cal is not None else None
+        t_det += time.perf_counter() - t0
+        tag = f"{f:g}GHz"
+        per_freq[tag] = {
+            "freq_ghz": f, "mode": obs.mode, "mode_reason": obs.mode_reason,
+            "beam_arcsec": [obs.beam.bmaj, obs.beam.bmin], "beam_pa_deg": obs.beam.bpa,
+            "rms_jy_beam": obs.rms_jy_beam, "pwv_mm": scenes[f].pwv_mm,
+            "flux_model_jy": obs.flux_model_jy, "flux_recovered_jy": obs.flux_recovered_jy,
+            "peak_snr": axi["peak_snr"], "peak_jy_beam": axi["peak_jy_beam"], "disc_detected": axi["detected"],
+            "snr_spiral": snr, "p_detect_spiral": p_det,
+            "calibration": (cal.source if cal is not None else "none: run experiments/detect_calibration.py"),
+            "spiral_check_noisy": {"detected": bool(chk["detected"]), "fraction": float(chk["fraction"]),
+                                   "run_arcsec": float(chk["run_arcsec"])},
+            "spiral_check_noiseless": {"detected": bool(chk0["detected"]), "fraction": float(chk0["fraction"]),
+                                       "run_arcsec": float(chk0["run_arcsec"])},
+        }
+        if write:
+            write_sky_model(out / f"sky_{tag}.fits", sky, object_name="sgdisc run")
+            write_observation(out / f"obs_{tag}.fits", obs)
+            if previews:
+                _preview(out / f"preview_{tag}.png", sky.image, obs.image, pix, obs.rms_jy_beam, obs.beam,
+                         f"{f:g} GHz, {s['array']}, {s['time_s'] / 3600:g} h, {s['distance_pc']:g} pc; "
+                         f"Mdot = {d['mdot_msun_yr']:.3g} Msun/yr, R = {d['r_out_au']:g} au; S/N_spiral = {snr:.3g}"
+                         + (f", p = {p_det:.2f}" if p_det is not None else ""))
+        log(f"  {tag}: {obs.mode} mode, beam {obs.beam.bmaj:.3g}\"x{obs.beam.bmin:.3g}\", rms {obs.rms_jy_beam * 1e6:.3g} uJy/beam, "
+            f"peak/sigma {axi['peak_snr']:.3g}, S/N_spiral {snr:.3g}, arm check {'yes' if chk['detected'] else 'no'}"
+            f" (fraction {float(chk['fraction']):.2f})")
+    timings["observe"] = round(t_obs, 3)
+    timings["detect"] = round(t_det, 3)
+    t0 = time.perf_counter()
+    if write:
+        io.write_model(model, out / "model.h5")
+        import h5py
+
+        with h5py.File(out / "model.h5", "a") as h:
+            ds = h.create_dataset("temperature", data=temperature[:1] if np.allclose(temperature, temperature[:1]) else temperature)
+            ds.attrs["units"] = "K"
+            ds.attrs["model"] = t_model
+    timings["write"] = round(time.perf_counter() - t0, 3)
+    timings["total"] = round(time.perf_counter() - t_all, 3)
+    frag = bool(np.asarray(fragments(prof)))
+    summary = {
+        "config": cfg,
+        "disc": {"mass_msun": m_disc, "q": m_disc / st["mass_msun"], "fragments": frag,
+                 "r_frag_au": float(fragmentation_radius(prof)) / const.AU if frag else None,
+                 "r_edge_au": r_edge_au},
+        "structure": {"grid_shape": list(model.grid.shape), "n_dust": model.n_dust, "m": int(model.spiral.m),
+                      "mass_gas_rel_error": model.info.get("mass_gas_rel_error")},
+        "image": {"npix": npix, "pixel_arcsec": pix, "n_rays": cam.n_rays},
+        "fidelity": {"level": cfg["fidelity"], "choices": fid},
+        "observations": per_freq,
+        "timings_s": timings,
+    }
+    if write:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+    return summary
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return str(o)
+
+
+# --------------------------------------------------------------------- scan quantity set
+DETECT_STATUS = {0: "ok", 1: "no-disc", 2: "stage-error"}
+DETECT_OPTIONS = {"array": "C40-8", "time_s": 3600.0, "weighting": "briggs:0.5", "mode": "beam",
+                  "inclination_deg": 0.0, "pa_deg": 0.0, "preset": "physical", "temperature": "semi-analytic",
+                  "seed": 0, "dec_deg": -24.0}
+
+
+def _detect_check_options(opts: dict) -> dict:
+    doc = {"scene": {k: opts[k] for k in ("array", "time_s", "weighting", "mode", "inclination_deg", "pa_deg",
+                                          "dec_deg")},
+           "disc": {"preset": opts["preset"]}, "rt": {"temperature": opts["temperature"]}, "seed": opts["seed"]}
+    try:
+        validate_config(doc)
+    except ValueError as exc:
+        sec_key, _, msg = str(exc).partition(":")
+        raise ValueError(f"detect.{sec_key.split('.')[-1]}:{msg}") from None
+    return opts
+
+
+def _detect_compute(points, options):
+    """The 'detect' quantity set: the whole chain per point (not batchable: one scene per call)."""
+    n = len(points["mdot_msun_yr"])
+    names = [q.name for q in DETECT_QUANTITIES]
+    vals = {k: np.full(n, np.nan) for k in names}
+    vals["arm_detected"] = np.zeros(n, bool)
+    vals["fragments"] = np.zeros(n, bool)
+    status = np.zeros(n, np.int32)
+    for i in range(n):
+        doc = {
+            "seed": int(options["seed"]) + int(points["index"][i]),
+            "star": {"mass_msun": float(points["mstar_msun"][i])},
+            "disc": {"mdot_msun_yr": float(points["mdot_msun_yr"][i]), "r_out_au": float(points["r_out_au"][i]),
+                     "r_in_au": float(points["r_in_au"][i]), "t_irr_k": float(points["t_irr_k"][i]),
+                     "alpha_visc": float(points["alpha_visc"][i]), "preset": options["preset"]},
+            "spiral": {"m": int(points["m"][i])},
+            "dust": {"a_max_um": float(points["a_max_um"][i]), "trapping": bool(points["trapping"][i])},
+            "rt": {"temperature": options["temperature"]},
+            "scene": {"freq_ghz": [float(points["freq_ghz"][i])], "distance_pc": float(points["distance_pc"][i]),
+                      **{k: options[k] for k in ("array", "time_s", "weighting", "mode", "inclination_deg",
+                                                 "pa_deg", "dec_deg")}},
+        }
+        try:
+            s = run(validate_config(doc), write=False, previews=False, log=None)
+        except ValueError as exc:
+            status[i] = 1 if "no disc" in str(exc) else 2
+            continue
+        o = next(iter(s["observations"].values()))
+        vals["snr_spiral"][i] = o["snr_spiral"]
+        vals["p_detect_spiral"][i] = np.nan if o["p_detect_spiral"] is None else o["p_detect_spiral"]
+        vals["peak_snr"][i] = o["peak_snr"]
+        vals["rms_jy_beam"][i] = o["rms_jy_beam"]
+        vals["flux_model_jy"][i] = o["flux_model_jy"]
+        vals["flux_recovered_jy"][i] = o["flux_recovered_jy"]
+        vals["arm_detected"][i] = o["spiral_check_noisy"]["detected"]
+        vals["arm_fraction"][i] = o["spiral_check_noisy"]["fraction"]
+        vals["disc_mass_msun"][i] = s["disc"]["mass_msun"]
+        vals["fragments"][i] = s["disc"]["fragments"]
+    return vals, status
+
+
+try:  # register with the scan stage (sgdisc.scan) when it is there
+    from . import scan as _scan
+
+    DETECT_QUANTITIES = (
+        _scan.Quantity("snr_spiral", "", "float64", "matched-filter S/N of the spiral (docs/detect.md eq. 2)"),
+        _scan.Quantity("p_detect_spiral", "", "float64", "detection probability from the stored calibration"),
+        _scan.Quantity("peak_snr", "", "float64", "peak / sigma of the noise-free observation"),
+        _scan.Quantity("rms_jy_beam", "Jy/beam", "float64", "image noise RMS"),
+        _scan.Quantity("flux_model_jy", "Jy", "float64", "model (sky) flux"),
+        _scan.Quantity("flux_recovered_jy", "Jy", "float64", "flux recovered by the observation"),
+        _scan.Quantity("arm_detected", "", "bool", "arm-interarm > 3 sigma over >= 1 beam in the noisy image"),
+        _scan.Quantity("arm_fraction", "", "float64", "fraction of the disc's rings with arm-interarm > 3 sigma"),
+        _scan.Quantity("disc_mass_msun", "Msun", "float64", "disc mass"),
+        _scan.Quantity("fragments", "", "bool", "the disc fragments inside r_out"),
+    )
+    DETECT_SET = _scan.register_quantity_set(_scan.QuantitySet(
+        name="detect",
+        quantities=DETECT_QUANTITIES,
+        parameters=("mdot_msun_yr", "r_out_au", "t_irr_k", "mstar_msun", "r_in_au", "alpha_visc", "m", "a_max_um",
+                    "trapping", "freq_ghz", "distance_pc"),
+        compute=_detect_compute,
+        vmappable=False,
+        needs_index=True,
+        status_codes=DETECT_STATUS,
+        options=DETECT_OPTIONS,
+        check_options=_detect_check_options,
+        description="the whole chain per point (sgdisc.pipeline.run, one frequency): S/N_spiral, p(detected), "
+                    "arm check, peak/sigma, flux",
+    ))
+except (ImportError, AttributeError, TypeError):  # pragma: no cover - scan stage absent or its API changed
+    DETECT_QUANTITIES = ()
+    DETECT_SET = None

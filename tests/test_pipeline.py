@@ -1,0 +1,177 @@
+"""The main job (sgdisc.pipeline, `sgdisc run`): a tiny scene end to end, config validation."""
+
+import json
+
+import numpy as np
+import pytest
+from astropy.io import fits
+
+from sgdisc import cli, pipeline
+
+TINY = """
+seed = 1
+[disc]
+mdot_msun_yr = 1e-7
+r_out_au = 30.0
+[spiral]
+m = 4
+[scene]
+freq_ghz = [345.0]
+distance_pc = 50.0
+array = "C40-3"
+time_s = 600.0
+mode = "beam"
+"""
+
+
+def _main(argv, monkeypatch):
+    mods = cli._SUBCOMMAND_MODULES
+    if "sgdisc.run_cli" not in mods:
+        monkeypatch.setattr(cli, "_SUBCOMMAND_MODULES", mods + ("sgdisc.run_cli",))
+    return cli.main(argv)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    (d / "tiny.toml").write_text(TINY)
+    mp = pytest.MonkeyPatch()
+    try:
+        rc = _main([ "run", str(d / "tiny.toml"), "--out", str(d / "out"), "--no-previews"], mp)
+    finally:
+        mp.undo()
+    return rc, d / "out"
+
+
+def test_cli_tiny_scene_writes_everything(tiny_run):
+    rc, out = tiny_run
+    assert rc == 0
+    for name in ("model.h5", "sky_345GHz.fits", "obs_345GHz.fits", "summary.json"):
+        assert (out / name).is_file(), name
+    assert fits.getheader(out / "sky_345GHz.fits")["BUNIT"] == "Jy/pixel"
+    h = fits.getheader(out / "obs_345GHz.fits")
+    assert h["BUNIT"] == "Jy/beam" and h["BMAJ"] > 0
+    s = json.loads((out / "summary.json").read_text())
+    o = s["observations"]["345GHz"]
+    assert o["mode"] == "beam" and o["rms_jy_beam"] > 0
+    assert o["snr_spiral"] > 0 and o["peak_snr"] > 3
+    # beam mode conserves flux: the image flux equals the model's (primary beam ~1 on 1")
+    assert o["flux_recovered_jy"] == pytest.approx(o["flux_model_jy"], rel=0.02)
+    assert 0 < s["disc"]["q"] < 1 and s["disc"]["mass_msun"] == pytest.approx(s["disc"]["q"])
+    for stage in ("disc", "structure", "temperature", "images", "observe", "detect", "total"):
+        assert s["timings_s"][stage] >= 0
+    ch = s["fidelity"]["choices"]
+    assert ch["temperature"]["value"] == "semi-analytic" and ch["n_sizes"]["value"] == 1
+    assert all(c["reason"] for c in ch.values())
+    assert s["config"]["disc"]["r_out_au"] == 30.0
+
+
+def test_single_size_bin_gives_the_same_image():
+    # the fidelity claim behind n_sizes = 1: well-mixed dust at one temperature emits
+    # sum_i rho_i kappa_i, which the mass-weighted bin opacities preserve
+    import sgdisc
+    from sgdisc import dust, rt, structure
+
+    p = sgdisc.solve_disc(1e-7, 20.0)
+    imgs = []
+    for n in (1, 20):
+        m = structure.build_disc_model(p, spiral=structure.make_spiral_params(m=4),
+                                       dust=dust.make_dust_params(n_dust=n))
+        T = rt.dust_temperature("semi-analytic", m.grid, rho=m.rho_dust, profile=p)
+        kabs, ksca, g, lam = m.dust_opacities()
+        op = [dict(lam_um=lam, kabs=kabs[i], ksca=ksca[i], g=g[i]) for i in range(n)]
+        cam = rt.make_camera(m.grid, 16, pixel_arcsec=0.05, distance_pc=50.0, subpixel_fraction=4.0)
+        imgs.append(np.asarray(rt.render_image(cam, m.rho_dust, T.temperature, op, freq_ghz=[220.0, 680.0])))
+    assert np.max(np.abs(imgs[0] - imgs[1])) < 2e-3 * np.max(imgs[1])
+
+
+def test_default_config_is_the_paper_scene():
+    c = pipeline.default_config()
+    assert c["disc"]["mdot_msun_yr"] == 2.8e-7 and c["disc"]["r_out_au"] == 100.0
+    assert c["spiral"]["m"] == 10 and c["star"]["mass_msun"] == 1.0
+    assert c["scene"]["freq_ghz"] == [220.0, 680.0] and c["scene"]["distance_pc"] == 140.0
+    assert c["scene"]["array"] == "C40-8" and c["scene"]["time_s"] == 3600.0
+    assert c["rt"]["temperature"] == "semi-analytic" and c["fidelity"] == "auto"
+
+
+def test_example_config_matches_the_defaults():
+    import pathlib
+    import tomllib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "examples" / "default_scene.toml"
+    doc = tomllib.loads(path.read_text())
+    assert pipeline.validate_config(doc) == pipeline.validate_config({})
+    # every key is documented there
+    for sec, keys in pipeline.DEFAULT_CONFIG.items():
+        if isinstance(keys, dict):
+            assert set(doc[sec]) == set(keys), sec
+        else:
+            assert sec in doc
+
+
+@pytest.mark.parametrize("doc, key", [
+    ({"disk": {"mdot_msun_yr": 1e-7}}, "disk"),
+    ({"disc": {"mdot": 1e-7}}, "disc.mdot"),
+    ({"disc": {"mdot_msun_yr": -1e-7}}, "disc.mdot_msun_yr"),
+    ({"disc": {"mdot_msun_yr": "fast"}}, "disc.mdot_msun_yr"),
+    ({"disc": {"r_out_au": 0.5}}, "disc.r_out_au"),
+    ({"disc": {"preset": "magic"}}, "disc.preset"),
+    ({"spiral": {"m": 2.5}}, "spiral.m"),
+    ({"dust": {"trapping": "yes"}}, "dust.trapping"),
+    ({"dust": {"n_sizes": 0}}, "dust.n_sizes"),
+    ({"rt": {"temperature": "mcrt"}}, "rt.temperature"),
+    ({"scene": {"freq_ghz": [220.0, 2000.0]}}, "scene.freq_ghz[1]"),
+    ({"scene": {"array": "C99-1"}}, "scene.array"),
+    ({"scene": {"weighting": "robust"}}, "scene.weighting"),
+    ({"scene": {"pwv_mm": [1.0]}}, "scene.pwv_mm"),
+    ({"scene": {"inclination_deg": 95.0}}, "scene.inclination_deg"),
+    ({"fidelity": "high"}, "fidelity"),
+    ({"output": {"dir": ""}}, "output.dir"),
+    ({"scene": "C40-8"}, "scene"),
+])
+def test_bad_config_rejected_naming_the_key(doc, key):
+    with pytest.raises(ValueError) as e:
+        pipeline.validate_config(doc)
+    assert str(e.value).startswith(key + ":")
+
+
+def test_cli_bad_key_exits_2(tmp_path, monkeypatch, capsys):
+    p = tmp_path / "bad.toml"
+    p.write_text("[disc]\nmdot_msun_yr = 1e-7\nradius_au = 50\n")
+    assert _main(["run", str(p), "--out", str(tmp_path / "o")], monkeypatch) == 2
+    err = capsys.readouterr().err
+    assert "disc.radius_au" in err and "unknown key" in err
+    assert not (tmp_path / "o").exists()
+    assert _main(["run", str(tmp_path / "missing.toml")], monkeypatch) == 2
+
+
+def test_detect_quantity_set_in_a_scan_matches_the_run(tiny_run, tmp_path):
+    scan = pytest.importorskip("sgdisc.scan")
+    import h5py
+
+    rc, out = tiny_run
+    s = json.loads((out / "summary.json").read_text())["observations"]["345GHz"]
+    cfg = tmp_path / "scan.toml"
+    cfg.write_text("""
+[scan]
+quantities = ["detect"]
+chunk_size = 1
+plugins = ["sgdisc.pipeline"]
+[axes]
+mdot_msun_yr = [1e-7]
+[fixed]
+r_out_au = 30.0
+m = 4
+freq_ghz = 345.0
+distance_pc = 50.0
+[detect]
+array = "C40-3"
+time_s = 600.0
+seed = 1
+""")
+    scan.run_scan(str(cfg), str(tmp_path / "scan.h5"), progress=False)
+    with h5py.File(tmp_path / "scan.h5") as f:
+        assert f["detect/status"][0] == 0
+        assert f["detect/snr_spiral"][0] == pytest.approx(s["snr_spiral"], rel=1e-9)
+        assert f["detect/peak_snr"][0] == pytest.approx(s["peak_snr"], rel=1e-9)
+        assert bool(f["detect/arm_detected"][0]) == s["spiral_check_noisy"]["detected"]
