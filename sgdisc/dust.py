@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import constants as const
+from .blackbody import dplanck_dT, planck_nu
 from .units import to_value
 
 __all__ = [
@@ -283,16 +284,8 @@ def size_averaged_opacity(a_min, a_max, q=3.5, table: OpacityTable | None = None
     return kabs[0], ksca[0], g[0]
 
 
-def planck_bnu(nu, T):
-    """Planck function B_nu(T) [erg s^-1 cm^-2 Hz^-1 sr^-1]."""
-    x = const.H_PLANCK * nu / (const.K_B * T)
-    return 2.0 * const.H_PLANCK * nu**3 / const.C_LIGHT**2 / jnp.expm1(x)
-
-
-def _dbnu_dt(nu, T):
-    x = const.H_PLANCK * nu / (const.K_B * T)
-    ex = jnp.exp(-x)
-    return 2.0 * const.H_PLANCK * nu**3 / const.C_LIGHT**2 * x / T * ex / (-jnp.expm1(-x)) ** 2
+planck_bnu = planck_nu  # B_nu(T) [erg s^-1 cm^-2 Hz^-1 sr^-1] (sgdisc.blackbody)
+_dbnu_dt = dplanck_dT
 
 
 def _nu_quadrature(lam_um):

@@ -16,29 +16,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import constants as const
+from ..blackbody import dplanck_dT, planck_nu  # noqa: F401  (re-exported)
 
 # Temperature table for mean opacities and re-emission spectra (log-uniform).
 T_TABLE_MIN = 0.3  # K
 T_TABLE_MAX = 3.0e4  # K
 N_T_TABLE = 1600
 N_INV = 8192  # inverse table T(emis), uniform in log emis
-
-
-def planck_nu(nu, T):
-    """B_nu(T) = (2 h nu^3 / c^2) / (exp(h nu / k T) - 1) [erg s^-1 cm^-2 Hz^-1 sr^-1]; works in numpy and jnp."""
-    xp = jnp if isinstance(nu, jax.Array) or isinstance(T, jax.Array) else np
-    T = xp.asarray(T)
-    Ts = xp.where(T > 0, T, 1.0)
-    x = const.H_PLANCK * nu / (const.K_B * Ts)
-    x = xp.minimum(x, 700.0)
-    b = 2.0 * const.H_PLANCK * nu**3 / const.C_LIGHT**2 / xp.expm1(x)
-    return xp.where(T > 0, b, 0.0)
-
-
-def dplanck_dT(nu, T):
-    """dB_nu/dT = B_nu x e^x / ((e^x - 1) T), x = h nu / k T [erg s^-1 cm^-2 Hz^-1 sr^-1 K^-1] (numpy)."""
-    x = np.minimum(const.H_PLANCK * np.asarray(nu) / (const.K_B * np.asarray(T)), 700.0)
-    return planck_nu(nu, T) * x / T / (-np.expm1(-x))
 
 
 def interp_opacity(lam_table, k_table, lam):
