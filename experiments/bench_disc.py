@@ -164,9 +164,8 @@ def main():
             st = SolverSettings(n_grid=n_grid, n_bisect=n_iter)
             out, compile_s, run_s = time_solver(args, phys, st, n_radii)
             temp = np.asarray(out["temperature"])[sub, ridx]
-            sig = np.asarray(out["sigma"])[sub, ridx]
             status = np.asarray(out["status"])[sub, ridx]
-            ok = np.isfinite(ref_x) & np.isin(status, [0, 1]) & (np.asarray(out["status"])[sub, ridx] != 2)
+            ok = np.isfinite(ref_x) & np.isin(status, [0, 1])
             # Sigma ∝ cs ∝ sqrt(gamma T / mu): compare through T (same EoS), rel. error in Sigma
             ref_sigma_ratio = np.exp(0.5 * (np.log(temp[ok]) - ref_x[ok]))
             err = np.max(np.abs(ref_sigma_ratio - 1.0)) if ok.any() else np.nan

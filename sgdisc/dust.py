@@ -285,7 +285,6 @@ def size_averaged_opacity(a_min, a_max, q=3.5, table: OpacityTable | None = None
 
 
 planck_bnu = planck_nu  # B_nu(T) [erg s^-1 cm^-2 Hz^-1 sr^-1] (sgdisc.blackbody)
-_dbnu_dt = dplanck_dT
 
 
 def _nu_quadrature(lam_um):
@@ -319,6 +318,6 @@ def rosseland_mean(lam_um, kappa, T):
     """
     nu, w = _nu_quadrature(lam_um)
     Ta = jnp.atleast_1d(jnp.asarray(T, dtype=jnp.float64))
-    d = _dbnu_dt(nu[None, :], Ta[:, None]) * w
+    d = dplanck_dT(nu[None, :], Ta[:, None]) * w
     out = jnp.sum(d, axis=-1) / ((1.0 / jnp.asarray(kappa)) @ d.T)
     return out if jnp.ndim(T) else out[..., 0]

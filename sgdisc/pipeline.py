@@ -346,7 +346,7 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
     from .observe import SkyModel, coverage, observe, write_observation, write_sky_model
     from .observe import uv as uvm
     from .observe.beam import beam_area_pixels
-    from .observe.simulate import _weights, predict_beam, predict_rms
+    from .observe.simulate import _weights, predict_beam
 
     cfg = validate_config(cfg if cfg is not None else {})
     out = pathlib.Path(out_dir if out_dir is not None else cfg["output"]["dir"])

@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 import astropy.units as u
 
-from . import constants as const
 
 __all__ = ["to_value", "validate_finite", "validate_positive", "validate_nonnegative"]
 
@@ -50,10 +49,3 @@ def validate_nonnegative(val: np.ndarray, name: str) -> np.ndarray:
         raise ValueError(f"{name} must be >= 0 (got min {np.min(val):g})")
     return val
 
-
-MSUN_PER_YR = u.Msun / u.yr
-CGS_PER = {
-    "mdot": const.MSUN_PER_YR,
-    "au": const.AU,
-    "msun": const.M_SUN,
-}

@@ -1,7 +1,6 @@
 """The disc command line: JSON keys, exit codes and one-line errors on bad input."""
 
 import json
-import math
 
 import pytest
 

@@ -12,7 +12,7 @@ import sgdisc
 from sgdisc import constants as c
 from sgdisc.disc import (
     STATUS_FRAGMENTING, STATUS_IRRADIATED, STATUS_OK, STATUS_TRUNCATED, DiscPhysics, SolverSettings,
-    _bracket_and_refine, _ln_mdot_residual, _local_state, _residual_kernel, disc_mass, fragmentation_radius,
+    _bracket_and_refine, _ln_mdot_residual, _residual_kernel, disc_mass, fragmentation_radius,
     fragments, mass_ratio, max_mdot, min_t_irr_to_stop_fragmentation, solve_disc, solve_disc_cgs,
     spiral_amplitude,
 )

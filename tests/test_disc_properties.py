@@ -11,9 +11,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from sgdisc import constants as c
-from sgdisc.bell_lin_opacity import T12_K, log_crossing_temperatures
+from sgdisc.bell_lin_opacity import log_crossing_temperatures
 from sgdisc.disc import (
-    STATUS_FRAGMENTING, STATUS_IRRADIATED, STATUS_NAMES, STATUS_NO_ROOT, STATUS_OK, DiscPhysics, SolverSettings,
+    STATUS_FRAGMENTING, STATUS_IRRADIATED, STATUS_NAMES, STATUS_NO_ROOT, STATUS_OK, DiscPhysics,
     _ln_mdot_residual, _local_state, solve_disc_cgs,
 )
 

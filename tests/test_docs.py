@@ -1,7 +1,6 @@
 """The documentation site builds with mkdocs --strict (no broken links, every page in the nav)."""
 
 import os
-import shutil
 import subprocess
 import sys
 

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import constants as const
-from ..blackbody import dplanck_dT, planck_nu  # noqa: F401  (re-exported)
+from ..blackbody import planck_nu  # noqa: F401  (re-exported: rt.planck_nu)
 
 # Temperature table for mean opacities and re-emission spectra (log-uniform).
 T_TABLE_MIN = 0.3  # K
