@@ -23,8 +23,10 @@ import tomllib
 
 import numpy as np
 
-from sgdisc import pipeline  # noqa: F401  (registers the 'detect' quantity set)
+from sgdisc import detect, pipeline  # pipeline registers the 'detect' quantity set
 from sgdisc.scan import read_scan, run_scan
+
+CAL = detect.load_calibration()
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "examples" / "scan_detect_map.toml"
@@ -112,6 +114,11 @@ def figure(scans, path):
             a.contour(X, Y, frag.astype(float), levels=[0.5], colors="r", linewidths=1.2)
             if np.nanmax(p) >= 0.5:
                 a.contour(X, Y, np.nan_to_num(p), levels=[0.5], colors="orange", linewidths=1.6)
+            # the verdict's model range (docs/fidelity.md): p = 0.5 at S/N x (1 -/+ 25 %)
+            for fac in (1 - pipeline.SEMI_ANALYTIC_SNR_REL_ERROR, 1 + pipeline.SEMI_ANALYTIC_SNR_REL_ERROR):
+                pe = np.vectorize(lambda x: float(CAL.probability(x)))(np.nan_to_num(snr) * fac)
+                if np.nanmax(pe) >= 0.5 > np.nanmin(pe):
+                    a.contour(X, Y, pe, levels=[0.5], colors="orange", linewidths=0.8, linestyles="--")
             ok = (np.nan_to_num(p) >= 0.5) & ~frag
             a.set_title(f"{d:g} pc, {f:g} GHz, T$_{{irr}}$ = {tk:g} K: {ok.sum()} detectable & stable", fontsize=8)
             a.set_yscale("log")
@@ -121,8 +128,9 @@ def figure(scans, path):
                 a.set_ylabel("Ṁ [M$_\\odot$/yr]")
     cb = fig.colorbar(im, ax=axs, fraction=0.02, pad=0.01)
     cb.set_label("log$_{10}$ S/N$_{spiral}$")
-    fig.suptitle("Spiral detectability (C40-8, 1 h, paper PWV, beam mode; thin-disc images): orange p(det) = 0.5, "
-                 "red hatched: fragments, white dotted: irradiation erases the spiral", fontsize=10)
+    fig.suptitle("Spiral detectability (C40-8, 1 h, paper PWV, beam mode; thin-disc images): orange p(det) = 0.5 "
+                 "(dashed: at S/N -/+ 25 % model error, verdict not robust between), red hatched: fragments, "
+                 "white dotted: irradiation erases the spiral", fontsize=9)
     fig.savefig(path, dpi=100, bbox_inches="tight")
 
 
@@ -137,7 +145,12 @@ def main():
     ap.add_argument("--pixels-per-bmin", type=float, default=None, help="override [detect] pixels_per_bmin")
     ap.add_argument("--n-sub", type=int, default=None, help="override [detect] n_sub")
     ap.add_argument("--no-costs", action="store_true", help="skip the per-point cost benchmark")
+    ap.add_argument("--figure-only", action="store_true", help="redraw figures/detect_maps.png from the HDF5 files")
     args = ap.parse_args()
+    if args.figure_only:
+        scans = {d: read_scan(pathlib.Path(args.h5_dir) / f"detect_map_{d:g}pc.h5") for d in args.distances}
+        figure(scans, ROOT / "figures" / "detect_maps.png")
+        return print("wrote figures/detect_maps.png")
     over = {}
     if args.pixels_per_bmin is not None:
         over["pixels_per_bmin"] = args.pixels_per_bmin

@@ -68,7 +68,10 @@ def compare(tag, sa, ia, wa, sm, im, wm):
                "arm_auto": oa["spiral_check_noisy"]["detected"], "arm_max": om["spiral_check_noisy"]["detected"],
                "flux_auto_jy": oa["flux_model_jy"], "flux_max_jy": om["flux_model_jy"],
                "rms_auto": oa["rms_jy_beam"], "rms_max": om["rms_jy_beam"],
-               "time_auto_s": wa, "time_max_s": wm}
+               "time_auto_s": wa, "time_max_s": wm,
+               "snr_model_range_auto": oa.get("snr_spiral_model_range"), "verdict_robust_auto": oa.get("verdict_robust"),
+               "mc_noise_sigma_max": sm["fidelity"]["choices"].get("n_photons", {}).get("mc_noise_over_sigma", {}).get(band),
+               "snr_raw_max": om.get("snr_spiral_raw")}
         row["verdict_auto"] = bool((oa["p_detect_spiral"] or 0) >= 0.5)
         row["verdict_max"] = bool((om["p_detect_spiral"] or 0) >= 0.5)
         row["verdicts_agree"] = row["verdict_auto"] == row["verdict_max"] and row["arm_auto"] == row["arm_max"]
@@ -129,13 +132,15 @@ def main():
     ap.add_argument("--photons", type=int, default=20000, help="MC packets of the max runs (rt.n_photons)")
     ap.add_argument("--scenes", type=int, default=len(SCENES))
     ap.add_argument("--resume", action="store_true", help="keep the scenes already in the JSON")
+    ap.add_argument("--only", default="", help="comma-separated scene tags to run (default: the first --scenes)")
     args = ap.parse_args()
     done = json.loads(OUT_JSON.read_text()) if (args.resume and OUT_JSON.exists()) else {"rows": [], "meta": {}}
     have = {r["scene"] for r in done["rows"]}
     done["meta"] = {"photons_max": args.photons}
     t_all = time.time()
     with tempfile.TemporaryDirectory() as tmp:
-        for tag, doc in SCENES[:args.scenes]:
+        chosen = [sc for sc in SCENES if sc[0] in args.only.split(",")] if args.only else SCENES[:args.scenes]
+        for tag, doc in chosen:
             if tag in have or tag in done.get("refused", {}):
                 continue
             sa, ia, wa = _run(doc, "auto", args.photons, tmp, tag)

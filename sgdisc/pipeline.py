@@ -54,10 +54,15 @@ TOP_LEVEL = ("fidelity", "seed")
 FIDELITIES = ("auto", "max")
 TEMPERATURES = ("semi-analytic", "mcrt-2d", "mcrt-3d")
 MC_NOISE_TARGET = 0.2  # auto: Monte Carlo image noise below this fraction of the scene's sigma
-MC_MAX_PACKETS = 4_000_000
+MC_MAX_PACKETS = 1_000_000  # auto rescales no further: ~5 min of mcrt-2d on 2 cores (bright scenes stay unconverged)
 PUFFED_H_OVER_R = 0.3  # auto: thicker discs get Monte Carlo (mcrt-2d) temperatures
 THIN_N_SUB = 3  # sub-samples per pixel side for thin-disc images
 THIN_MAX_INCL_DEG = 30.0  # auto uses thin-disc images up to this inclination (docs/detect.md, fidelity)
+# relative error of S/N_spiral from the semi-analytic temperature against Monte Carlo (mcrt-2d with star +
+# accretion heating, diffusion fill-in, all sizes): -12 % on Hall et al. Fig. 6.8a at 220 GHz
+# (experiments/fidelity_ladder.py); image fluxes 0.84-0.99 (220 GHz) and 0.75-0.95 (680 GHz) of MC on the
+# paper's discs (experiments/temperature_models.py): 0.25 covers both (docs/fidelity.md, "the ladder")
+SEMI_ANALYTIC_SNR_REL_ERROR = 0.25
 
 
 def default_config() -> dict:
@@ -267,7 +272,9 @@ def choose_fidelity(cfg: dict, beams: dict, qmax: dict, r_edge_au: float, profil
             why = ("semi-analytic: T^4 = T_acc^4 + (phi/2)(R*/R)^2 T_eff^4, the solver's accretion-heated midplane plus "
                    "the star's grazing-angle heating (Chiang & Goldreich 1997), floor T_irr, vertically isothermal; "
                    "its 220/680 GHz fluxes are 0.84-0.99 / 0.75-0.95 of axisymmetric Monte Carlo with star + accretion "
-                   "heating on the paper's discs, spiral contrast within 0.01 (experiments/temperature_models.py)")
+                   "heating on the paper's discs, spiral contrast within 0.01 (experiments/temperature_models.py); "
+                   f"S/N_spiral is quoted with a +-{SEMI_ANALYTIC_SNR_REL_ERROR:.0%} model range and whether the "
+                   "verdict survives it (snr_spiral_model_range, verdict_robust; experiments/fidelity_ladder.py)")
     choice["temperature"] = {"value": t_model, "reason": why}
     # packets (MC only)
     if t_model != "semi-analytic":
@@ -355,14 +362,60 @@ def mc_noise_over_sigma(camera, rho, temperature, t_error, opacities, freqs, bea
     return (out, np.asarray(dimg)) if return_noise else out
 
 
+def mc_image_noise(camera, rho, parts, opacities, freqs, beams, rms, pixel_arcsec, star=None):
+    """Monte Carlo noise of the image from the run's independent part estimates.
+
+    parts: (P,) + temperature shape, the temperatures of P independent part runs (each N/P packets,
+    filled in on the full run's cells; ``TemperatureResult.parts``). With I_p their images, the full
+    run's image noise has the per-pixel variance sum_p (I_p - I_mean)^2 / (P (P - 1)) (unbiased, P - 1
+    degrees of freedom), cell-to-cell correlations of the MC error, starved cells and the
+    nonlinearity of T(E) included, unlike the linearised ``mc_noise_over_sigma``.
+    Returns ({freq: sqrt(mean over the emitting pixels of that variance, beam-convolved) / sigma},
+    d (P, n_freq, ny, nx) [Jy/pixel]) with d_p = (I_p - I_mean)/sqrt(P (P - 1)), so that
+    E[sum_p d_p^T A d_p] = tr(A Cov_MC) for any A (used to debias the spiral statistic)."""
+    from .observe.beam import convolve_beam
+    from .rt import render_image
+
+    imgs = np.stack([np.asarray(render_image(camera, rho, tp, opacities, freq_ghz=freqs, star=star)) for tp in parts])
+    P = imgs.shape[0]
+    mean = imgs.mean(0)
+    dev = (imgs - mean[None]) / math.sqrt(P * (P - 1))
+    out = {}
+    for k, f in enumerate(freqs):
+        var = sum(np.asarray(convolve_beam(dev[p, k], beams[f], pixel_arcsec)) ** 2 for p in range(P))
+        emit = np.asarray(convolve_beam(mean[k], beams[f], pixel_arcsec))
+        mask = emit > 0.01 * emit.max()
+        out[f] = float(np.sqrt(np.mean(var[mask])) / rms[f]) if np.any(mask) else 0.0
+    return out, dev
+
+
+def _note_diffusion(fid, T):
+    """Record what the diffusion fill-in of a Monte Carlo temperature did (fidelity choices)."""
+    info = getattr(T, "diffusion", None)
+    if info is None:
+        return
+    fid["temperature"]["diffusion"] = {
+        "cells_filled": info.n_filled, "fraction_of_dust_cells": info.fraction, "picard_iterations": info.iterations,
+        "heat_in_erg_s": info.heat_in, "flux_out_erg_s": info.flux_out, "wall_s": info.wall_s,
+        "reason": ("optically thick cells (Rosseland tau from the pole > 3) that the Monte Carlo samples poorly "
+                   "(relative error > 0.1 or < 30 packet events) take the radiative-diffusion solution with the "
+                   "well-sampled cells as boundary values (sgdisc.rt.diffusion; Min et al. 2009)")}
+
+
 def _debiased_snr(sig, sig_mc, P):
     """Matched-filter S/N with the Monte Carlo noise's power removed: the template s = s_true + n_mc
     has E|s|^2 = |s_true|^2 + |n_mc|^2 (and the same for s^T C s), so both sums are corrected with
-    an independent draw of the MC noise n_mc (same statistics) and S/N = (s.s - n.n)/sqrt(sCs - nCn)."""
+    an estimate of the MC noise's: sig_mc is one independent draw n_mc (same statistics), or a
+    stack of scaled deviations d_p (``mc_image_noise``) whose summed sums estimate them; then
+    S/N = (s.s - n.n)/sqrt(sCs - nCn)."""
     from .detect import matched_filter_sums
 
     n1, v1 = (float(x) for x in matched_filter_sums(sig, P))
-    n0, v0 = (float(x) for x in matched_filter_sums(sig_mc, P))
+    stack = sig_mc if np.ndim(sig_mc) > np.ndim(sig) else [sig_mc]
+    n0 = v0 = 0.0
+    for d in stack:
+        a, b = (float(x) for x in matched_filter_sums(d, P))
+        n0, v0 = n0 + a, v0 + b
     num, var = n1 - n0, v1 - v0
     return float(num / math.sqrt(var)) if (num > 0 and var > 0) else 0.0
 
@@ -429,8 +482,46 @@ def _preview(path, sky, obs, pixel_arcsec, rms, beam, title):
 
 
 # ----------------------------------------------------------------------------------- run
-def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log=print, stop_after=None) -> dict:
+FORCEABLE = ("temperature", "n_photons", "n_sizes", "grid_beam_au", "imaging", "mode")
+
+
+def _apply_force(fid: dict, force: dict, cfg: dict) -> dict:
+    """Override fidelity choices (``run(force=...)``), e.g. to walk from ``auto`` to ``max`` one
+    choice at a time (experiments/fidelity_ladder.py). Each forced choice says so in its reason."""
+    bad = sorted(set(force) - set(FORCEABLE))
+    if bad:
+        raise ValueError(f"force: unknown fidelity choice(s) {bad}; forceable: {list(FORCEABLE)}")
+    why = "forced by the caller (pipeline.run(force=...))"
+    for k, v in force.items():
+        if k == "temperature":
+            _choice("force.temperature", v, TEMPERATURES)
+        elif k == "imaging":
+            _choice("force.imaging", v, ("thin", "ray-trace"))
+        elif k == "mode":
+            _choice("force.mode", v, ("auto", "beam", "uv"))
+        elif k in ("n_photons", "n_sizes"):
+            v = int(_num(f"force.{k}", v, positive=True, integer=True))
+        else:
+            v = float(_num(f"force.{k}", v, positive=True))
+        fid[k] = {"value": v, "reason": why}
+    t_model = fid["temperature"]["value"]
+    if t_model != "semi-analytic" and fid["imaging"]["value"] == "thin" and "imaging" not in force:
+        fid["imaging"] = {"value": "ray-trace", "reason": "3D ray trace: the forced Monte Carlo temperature varies "
+                                                          "along the line of sight"}
+    if t_model != "semi-analytic" and "n_photons" not in fid:
+        fid["n_photons"] = {"value": int(cfg["rt"]["n_photons"]), "reason": "rt.n_photons"}
+    if fid["imaging"]["value"] == "thin" and (t_model != "semi-analytic" or cfg["dust"]["trapping"]):
+        raise ValueError("force: thin-disc images need the semi-analytic temperature and well-mixed dust")
+    return fid
+
+
+def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log=print, stop_after=None,
+        force: dict | None = None) -> dict:
     """Run one scene through the chain; returns the summary dict (also written to summary.json).
+
+    ``force`` overrides fidelity choices ({choice: value} for choices in ``FORCEABLE``), recorded
+    as forced in ``summary["fidelity"]``; under ``fidelity="auto"`` the MC packet rescaling still
+    applies unless ``n_photons`` is forced.
 
     ``stop_after="images"`` stops after ray tracing (nothing written) and returns the state instead:
     profile, model, fidelity, scenes, beams, freqs, images (n_freq, npix, npix) [Jy/pixel],
@@ -484,6 +575,8 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
         rms_pred[f] = predict_rms(cov, w, sc.n_channels)
         qmax[f] = float(np.max(np.hypot(cov.u, cov.v)))
     fid = choose_fidelity(cfg, beams, qmax, r_edge_au, profile=prof)
+    if force:
+        fid = _apply_force(fid, dict(force), cfg)
     tick("scene", t0)
 
     # 3. structure
@@ -500,6 +593,16 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
 
             spiral = dataclasses.replace(spiral, m=float(structure.arms_from_mass(float(mass_ratio(prof)))))
         model = None
+    elif thin_images:  # the 3D grid only feeds model.h5: fall back to the arm-resolving grid if the beam's is too big
+        try:
+            model = structure.build_disc_model(prof, spiral=spiral, dust=dustp, beam_au=fid["grid_beam_au"]["value"])
+        except ValueError as exc:
+            if "max_cells" not in str(exc):
+                raise
+            model = structure.build_disc_model(prof, spiral=spiral, dust=dustp)
+            fid["grid_beam_au"]["model_h5"] = ("the beam-resolving grid exceeds choose_grid's cell limit; model.h5 holds "
+                                               "the default arm-resolving grid (thin-disc images do not use it)")
+        spiral = model.spiral
     else:
         model = structure.build_disc_model(prof, spiral=spiral, dust=dustp, beam_au=fid["grid_beam_au"]["value"])
         spiral = model.spiral
@@ -520,8 +623,9 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
         T = rt.dust_temperature(t_model, model.grid, rho=model.rho_dust, opacities=opac, star=star,
                                 t_irr=d["t_irr_k"], n_packets=int(fid["n_photons"]["value"]), seed=int(cfg["seed"]),
                                 profile=prof, accretion_heating=True, rho_gas=model.rho_gas,
-                                config=_mc_config())
+                                config=_mc_config(), diffusion=True)
     temperature = None if T is None else np.asarray(T.temperature)
+    _note_diffusion(fid, T)
     tick("temperature", t0)
 
     # 5. images (one camera for all frequencies)
@@ -549,30 +653,37 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
                 spiral, amplitude="fixed_beta", beta_fixed=float("inf")), dust=dustp)
             imgs_axi = np.asarray(rt.render_image(cam, axi.rho_dust, temperature, opac, freq_ghz=freqs, star=star))
         if T.mc is not None:  # Monte Carlo noise in the image, in units of the scene's noise
-            ratio, mc_noise = mc_noise_over_sigma(cam, model.rho_dust, temperature, T.mc.t_error, opac, freqs, beams,
-                                                  rms_pred, pix, seed=int(cfg["seed"]),
-                                                  axisymmetric=t_model == "mcrt-2d", return_noise=True)
+            ratio, mc_noise = mc_image_noise(cam, model.rho_dust, T.parts, opac, freqs, beams, rms_pred, pix,
+                                             star=star)
             n_ph = int(fid["n_photons"]["value"])
             worst = max(ratio.values())
             fid["n_photons"]["mc_noise_over_sigma"] = {f"{f:g}GHz": r for f, r in ratio.items()}
-            if cfg["fidelity"] == "auto" and worst > MC_NOISE_TARGET and n_ph < MC_MAX_PACKETS:
+            rescale = cfg["fidelity"] == "auto" and not (force and "n_photons" in force)
+            if rescale and worst > MC_NOISE_TARGET and n_ph < MC_MAX_PACKETS:
                 n_new = int(min(MC_MAX_PACKETS, math.ceil(n_ph * (worst / MC_NOISE_TARGET) ** 2 * 1.1)))
                 log(f"  MC image noise {worst:.3g} sigma > {MC_NOISE_TARGET:g} sigma at {n_ph} packets: rerun with {n_new}")
                 T = rt.dust_temperature(t_model, model.grid, rho=model.rho_dust, opacities=opac, star=star,
                                         t_irr=d["t_irr_k"], n_packets=n_new, seed=int(cfg["seed"]),
                                         profile=prof, accretion_heating=True, rho_gas=model.rho_gas,
-                                        config=_mc_config())
+                                        config=_mc_config(), diffusion=True)
                 temperature = np.asarray(T.temperature)
+                _note_diffusion(fid, T)
                 imgs = np.asarray(rt.render_image(cam, model.rho_dust, temperature, opac, freq_ghz=freqs, star=star))
-                ratio, mc_noise = mc_noise_over_sigma(cam, model.rho_dust, temperature, T.mc.t_error, opac, freqs,
-                                                      beams, rms_pred, pix, seed=int(cfg["seed"]),
-                                                      axisymmetric=t_model == "mcrt-2d", return_noise=True)
+                ratio, mc_noise = mc_image_noise(cam, model.rho_dust, T.parts, opac, freqs, beams, rms_pred, pix,
+                                                 star=star)
                 fid["n_photons"] = {"value": n_new, "first_try": n_ph,
                                     "mc_noise_over_sigma": {f"{f:g}GHz": r for f, r in ratio.items()},
                                     "reason": (f"{n_ph} packets left MC image noise of {worst:.3g} sigma (> "
                                                f"{MC_NOISE_TARGET:g}); the noise falls as N^-1/2, so N was scaled by "
                                                f"({worst:.3g}/{MC_NOISE_TARGET:g})^2 x 1.1" +
                                                (f", capped at {MC_MAX_PACKETS:.0e}" if n_new == MC_MAX_PACKETS else ""))}
+            fid["n_photons"]["converged"] = bool(max(ratio.values()) <= MC_NOISE_TARGET)
+            if not fid["n_photons"]["converged"]:
+                log(f"  WARNING: Monte Carlo image noise {max(ratio.values()):.3g} sigma > {MC_NOISE_TARGET:g} sigma at "
+                    f"{fid['n_photons']['value']} packets: the temperatures are not converged for this scene "
+                    "(raise rt.n_photons; S/N_spiral is debiased for it, fluxes are not)")
+            fid["n_photons"]["noise_estimate"] = ("scatter of 4 independent part runs (N/4 packets each), "
+                                                  "beam-convolved, rms over the emitting pixels / sigma")
     tick("images", t0)
     if stop_after == "images":
         return {"profile": prof, "model": model, "fidelity": fid, "scenes": scenes, "beams": beams, "freqs": freqs,
@@ -602,7 +713,8 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
         snr = float(detect.matched_filter_snr(sig_img, P))
         snr_raw = snr
         if mc_noise is not None:  # remove the Monte Carlo noise's contribution to the spiral statistic
-            sig_mc = np.asarray(detect.spiral_signal(mc_noise[k], geom_sky, obs.beam, pix, pb, n_out=n_out))
+            sig_mc = np.stack([np.asarray(detect.spiral_signal(d[k], geom_sky, obs.beam, pix, pb, n_out=n_out))
+                               for d in mc_noise])
             snr = _debiased_snr(sig_img, sig_mc, P)
         geom_obs = detect.disc_geometry((n_out, n_out), pix, s["inclination_deg"], s["pa_deg"])
         rings = detect.contrast_rings(sig_img, geom_obs, obs.beam, r_max=r_edge_au / s["distance_pc"])
@@ -611,6 +723,9 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
         area = beam_area_pixels(obs.beam, pix)
         axi = detect.axisymmetric_detection(obs0.image, obs.rms_jy_beam, area, obs.image)
         p_det = float(cal.probability(snr)) if cal is not None else None
+        model_err = SEMI_ANALYTIC_SNR_REL_ERROR if t_model == "semi-analytic" else 0.0
+        snr_range = [snr * (1 - model_err), snr * (1 + model_err)]
+        p_range = [float(cal.probability(x)) for x in snr_range] if cal is not None else None
         t_det += time.perf_counter() - t0
         tag = f"{f:g}GHz"
         per_freq[tag] = {
@@ -620,6 +735,8 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
             "flux_model_jy": obs.flux_model_jy, "flux_recovered_jy": obs.flux_recovered_jy,
             "peak_snr": axi["peak_snr"], "peak_jy_beam": axi["peak_jy_beam"], "disc_detected": axi["detected"],
             "snr_spiral": snr, "p_detect_spiral": p_det,
+            "snr_spiral_model_range": snr_range, "p_detect_spiral_model_range": p_range,
+            "verdict_robust": (None if p_range is None else bool((p_range[0] >= 0.5) == (p_range[1] >= 0.5))),
             "snr_spiral_raw": snr_raw, "snr_spiral_mc_debiased": mc_noise is not None,
             "calibration": (cal.source if cal is not None else "none: run experiments/detect_calibration.py"),
             "spiral_check_noisy": {"detected": bool(chk["detected"]), "fraction": float(chk["fraction"]),
@@ -641,7 +758,9 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
                          + (f", p = {p_det:.2f}" if p_det is not None else ""))
         log(f"  {tag}: {obs.mode} mode, beam {obs.beam.bmaj:.3g}\"x{obs.beam.bmin:.3g}\", rms {obs.rms_jy_beam * 1e6:.3g} uJy/beam, "
             f"peak/sigma {axi['peak_snr']:.3g}, S/N_spiral {snr:.3g}, arm check {'yes' if chk['detected'] else 'no'}"
-            f" (fraction {float(chk['fraction']):.2f})")
+            f" (fraction {float(chk['fraction']):.2f})"
+            + ("" if p_range is None or model_err == 0 else
+               f", p {p_det:.2f} (model range {p_range[0]:.2f}-{p_range[1]:.2f})"))
     timings["observe"] = round(t_obs, 3)
     timings["detect"] = round(t_det, 3)
     t0 = time.perf_counter()
@@ -763,6 +882,7 @@ def _detect_compute(points, options):
     n = len(points["mdot_msun_yr"])
     vals = {q.name: np.full(n, q.fill_value, dtype=q.dtype) for q in DETECT_QUANTITIES}
     status = np.zeros(n, np.int32)
+    model_err = np.zeros(n)  # relative model error of S/N_spiral per point (SEMI_ANALYTIC_SNR_REL_ERROR)
     f64 = lambda k: np.asarray(points[k], np.float64)  # noqa: E731
     r_in, r_out = f64("r_in_au"), f64("r_out_au")
     invalid = ~(r_out > r_in)
@@ -802,6 +922,7 @@ def _detect_compute(points, options):
                 vals[q][part] = r[q][:k]
             status[part] = r["status"][:k]
             vals["fidelity_path"][part] = 0
+            model_err[part] = SEMI_ANALYTIC_SNR_REL_ERROR
     for i in np.nonzero(~batched & ~invalid)[0]:
         try:
             o, s = _detect_run_point(points, options, i)
@@ -817,6 +938,17 @@ def _detect_compute(points, options):
         vals["disc_mass_msun"][i] = s["disc"]["mass_msun"]
         vals["fragments"][i] = s["disc"]["fragments"]
         vals["fidelity_path"][i] = 2 if options["fidelity"] == "max" else 1
+        rng = o.get("snr_spiral_model_range")
+        model_err[i] = (rng[1] / o["snr_spiral"] - 1.0) if (rng and o["snr_spiral"] > 0) else 0.0
+    from . import detect as _det
+
+    cal = _det.load_calibration()
+    if cal is not None:
+        snr = vals["snr_spiral"]
+        lo = np.array([float(cal.probability(x)) for x in snr * (1 - model_err)])
+        hi = np.array([float(cal.probability(x)) for x in snr * (1 + model_err)])
+        vals["p_detect_model_lo"], vals["p_detect_model_hi"] = lo, hi
+        vals["verdict_robust"] = (lo >= 0.5) == (hi >= 0.5)
     status[invalid] = -3  # sgdisc.scan.STATUS_INVALID_INPUT: r_out <= r_in
     for q in DETECT_QUANTITIES:  # no values where the point failed
         if q.name != "fidelity_path":
@@ -862,6 +994,10 @@ try:  # register with the scan stage (sgdisc.scan) when it is there
     DETECT_QUANTITIES = (
         _scan.Quantity("snr_spiral", "", "float64", "matched-filter S/N of the spiral (docs/detect.md eq. 2)"),
         _scan.Quantity("p_detect_spiral", "", "float64", "detection probability from the stored calibration"),
+        _scan.Quantity("p_detect_model_lo", "", "float64",
+                       "p(detected) at S/N_spiral x (1 - model error): 25 % for semi-analytic temperatures (docs/fidelity.md)"),
+        _scan.Quantity("p_detect_model_hi", "", "float64", "p(detected) at S/N_spiral x (1 + model error)"),
+        _scan.Quantity("verdict_robust", "", "bool", "p >= 0.5 holds at both ends of the model range, or at neither"),
         _scan.Quantity("peak_snr", "", "float64", "peak / sigma of the noise-free observation"),
         _scan.Quantity("rms_jy_beam", "Jy/beam", "float64", "image noise RMS"),
         _scan.Quantity("flux_model_jy", "Jy", "float64", "model (sky) flux"),

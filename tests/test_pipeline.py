@@ -229,3 +229,32 @@ def test_debiased_snr_removes_monte_carlo_noise_power():
         deb.append(pipeline._debiased_snr(s_true + n1, n2, P))
     assert np.mean(raw) > 1.2 * snr_true  # the bias being removed is real
     assert np.mean(deb) == pytest.approx(snr_true, rel=0.03)
+
+
+def test_part_scatter_estimates_the_noise_of_the_mean_and_its_power():
+    """mc_image_noise's estimator on parts with known noise: P = 4 part images I_p = I + e_p with
+    iid pixel noise of rms s_p, so the mean of the parts (the full run) has noise s_p/2 per pixel;
+    beam-convolved, its rms is s_p/2 x sqrt(sum of the squared beam kernel). The estimate has
+    3 dof per pixel over ~2000 pixels: 5 %. And the scaled deviations estimate tr(A Cov) of the
+    mean's noise for A = identity (the debiasing of the spiral statistic) to 5 %."""
+    from unittest import mock
+
+    from sgdisc.observe import Beam
+    from sgdisc.observe.beam import convolve_beam
+
+    n, P, s_p = 64, 4, 1e-6
+    yy, xx = np.indices((n, n))
+    truth = np.exp(-((yy - 31.5) ** 2 + (xx - 31.5) ** 2) / (2 * 12.0 ** 2))[None] * 1e-3
+    rng = np.random.default_rng(5)
+    parts = [truth + s_p * rng.standard_normal(truth.shape) for _ in range(P)]
+    beam, pix = Beam(0.05, 0.05, 0.0), 0.01
+    kern = np.zeros((n, n))
+    kern[32, 32] = 1.0
+    k2 = float(np.sum(np.asarray(convolve_beam(kern, beam, pix)) ** 2))
+    with mock.patch("sgdisc.rt.render_image", side_effect=lambda cam, rho, tp, op, freq_ghz, star: tp):
+        ratio, dev = pipeline.mc_image_noise(None, None, parts, None, [345.0], {345.0: beam}, {345.0: 1.0}, pix)
+    expected = s_p / np.sqrt(P) * np.sqrt(k2)
+    assert ratio[345.0] == pytest.approx(expected, rel=0.05)
+    # sum_p d_p.d_p estimates E|noise of the mean|^2 = n^2 s_p^2 / P
+    assert float(np.sum(dev ** 2)) == pytest.approx(n * n * s_p ** 2 / P, rel=0.05)
+    assert dev.shape == (P, 1, n, n)

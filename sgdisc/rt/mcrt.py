@@ -95,6 +95,10 @@ class MCResult:
     n_iterations: int
     sed_escaped: np.ndarray  # (n_f,) escaped luminosity per frequency bin [erg/s]
     lam_um: np.ndarray
+    # K/2 independent part-run estimates (sub-batches paired: 2k, 2k+1), (K/2, n_species, ...) [K]:
+    # their scatter measures the full run's MC image noise with K/2 - 1 degrees of freedom, cell-to-cell
+    # correlations, starved cells and the nonlinearity of T(E) included (sgdisc.pipeline.mc_image_noise)
+    temperature_parts: np.ndarray | None = None
 
     @property
     def energy_error(self) -> float:
@@ -604,6 +608,8 @@ def _finish(st, grid, tb, rho_flat, vol_flat, L_tot, n, cfg) -> MCResult:
         Tp = temperature_from_emission(tb, e_pg * (1 + np.minimum(rel, 0.9)))
         Tm = temperature_from_emission(tb, e_pg * (1 - np.minimum(rel, 0.9)))
         terr = np.where(E > 0, 0.5 * (Tp - Tm), np.inf)
+        parts = np.stack([temperature_from_emission(tb, np.where(m > 0, Ek[a:a + 2].mean(0) / np.where(m > 0, m, 1), 0.0))
+                          for a in range(0, K - 1, 2)]) if K >= 4 else None
     shape = (S,) + grid.shape
     eps = L_tot / n
     return MCResult(
@@ -613,4 +619,5 @@ def _finish(st, grid, tb, rho_flat, vol_flat, L_tot, n, cfg) -> MCResult:
         n_packets=n, n_escaped=int(st["n_esc"]), n_killed=int(st["n_kill"]),
         n_steps=int(st["n_steps"]), n_iterations=int(st["it"]),
         sed_escaped=st["sed"][:-1], lam_um=np.asarray(tb.lam_um),
+        temperature_parts=None if parts is None else parts.reshape((parts.shape[0],) + shape),
     )

@@ -29,7 +29,9 @@ import numpy as np
 
 from ..disc import DiscProfile
 from ..grid import SphericalGrid
+from .diffusion import DiffusionInfo, diffusion_fill
 from .mcrt import MCConfig, MCResult, run_mcrt
+from .opacity import make_dust_tables
 from ..structure import sech2
 from .sources import HEATING_MODES, Star, accretion_heat_source
 
@@ -47,6 +49,8 @@ class TemperatureResult:
     temperature: object
     model: str
     mc: MCResult | None = None
+    diffusion: DiffusionInfo | None = None  # what the diffusion fill-in did (``dust_temperature(diffusion=True)``)
+    parts: object = None  # (P,) + temperature.shape: independent part-run temperatures (MC only; P = 4)
 
 
 # Passive irradiated-disc constants (Chiang & Goldreich 1997; Kenyon & Hartmann 1987), measured
@@ -213,7 +217,7 @@ def mc_heat_source(grid: SphericalGrid, profile: DiscProfile, rho_dust, rho_gas=
 def dust_temperature(model: str, grid: SphericalGrid, *, rho=None, opacities=None, star: Star | None = None,
                      profile: DiscProfile | None = None, t_irr: float = 0.0, n_packets: int = 1_000_000,
                      seed: int = 0, key=None, config: MCConfig = MCConfig(), accretion_heating=False,
-                     rho_gas=None, heat_source=None, **mc_kwargs) -> TemperatureResult:
+                     rho_gas=None, heat_source=None, diffusion: bool = False, **mc_kwargs) -> TemperatureResult:
     """Dust temperature for the ray tracer with one of ``TEMPERATURE_MODELS``.
 
     semi-analytic needs ``profile`` (and rho only for the number of species); with ``star`` it adds
@@ -224,6 +228,9 @@ def dust_temperature(model: str, grid: SphericalGrid, *, rho=None, opacities=Non
     (erg/s per cell of ``grid``, both hemispheres) or ``accretion_heating=True`` / "solver" /
     "total" (built from ``profile`` by ``mc_heat_source``, with ``rho_gas`` if given; True means
     "solver", the dissipation the disc solver balances). mcrt-2d sums the heating over phi.
+    ``diffusion=True``: optically thick cells the Monte Carlo samples poorly are replaced by the
+    radiative-diffusion solution (``sgdisc.rt.diffusion``; Min et al. 2009); off by default so that
+    the bare Monte Carlo can be compared with RADMC-3D, on in ``sgdisc.pipeline``.
     Extra keyword arguments go to ``run_mcrt``.
     """
     if model not in TEMPERATURE_MODELS:
@@ -251,10 +258,16 @@ def dust_temperature(model: str, grid: SphericalGrid, *, rho=None, opacities=Non
         heat_source = np.asarray(heat_source, dtype=np.float64)
         if heat_source.shape != tuple(grid.shape):
             raise ValueError(f"heat_source: shape {heat_source.shape} does not match grid {grid.shape}")
-    kw = dict(seed=seed, key=key, t_ext=float(t_irr), config=config, **mc_kwargs)
+    tables = mc_kwargs.pop("tables", None)
+    if tables is None:
+        tables = make_dust_tables(opacities, mc_kwargs.get("lam_um"), mc_kwargs.get("scattering_mode", 1))
+    kw = dict(seed=seed, key=key, t_ext=float(t_irr), config=config, tables=tables, **mc_kwargs)
     if model == "mcrt-3d" or grid.shape[2] == 1:
         res = run_mcrt(grid, rho, opacities, star, n_packets, heat_source=heat_source, **kw)
-        return TemperatureResult(res.temperature, model, res)
+        if not diffusion:
+            return TemperatureResult(res.temperature, model, res, None, res.temperature_parts)
+        T, info = diffusion_fill(grid, rho, tables, res.temperature, res.t_error, heat_source, visits=res.visits)
+        return TemperatureResult(T, model, res, info, _fill_parts(grid, rho, tables, res, heat_source, info, T))
     # mcrt-2d: azimuthal mass-weighted average (volumes share the phi factor dphi)
     dphi = np.diff(grid.phi_walls)
     rho2 = np.sum(rho * dphi[None, None, None, :], axis=-1, keepdims=True) / dphi.sum()
@@ -263,5 +276,20 @@ def dust_temperature(model: str, grid: SphericalGrid, *, rho=None, opacities=Non
     if hs2 is not None:
         hs2 = np.where(rho2.sum(0) > 0, hs2, 0.0)
     res = run_mcrt(g2, rho2, opacities, star, n_packets, heat_source=hs2, **kw)
-    T = np.broadcast_to(res.temperature, rho.shape).copy()
-    return TemperatureResult(T, model, res)
+    T2, info, parts = res.temperature, None, res.temperature_parts
+    if diffusion:
+        T2, info = diffusion_fill(g2, rho2, tables, res.temperature, res.t_error, hs2, visits=res.visits)
+        parts = _fill_parts(g2, rho2, tables, res, hs2, info, T2)
+    T = np.broadcast_to(T2, rho.shape).copy()
+    if parts is not None:
+        parts = np.broadcast_to(parts, (parts.shape[0],) + rho.shape).copy()
+    return TemperatureResult(T, model, res, info, parts)
+
+
+def _fill_parts(grid, rho, tables, res, heat_source, info, t_full):
+    """The part-run temperatures, each filled in on the full run's cells (so that their scatter
+    measures the noise of the full run as filled; Picard started from the full run's answer), or None."""
+    if res.temperature_parts is None:
+        return None
+    return np.stack([diffusion_fill(grid, rho, tables, tp, res.t_error, heat_source, fill_mask=info.filled,
+                                    t_init=t_full)[0] for tp in res.temperature_parts])
