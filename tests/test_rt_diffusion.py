@@ -96,3 +96,21 @@ def test_mirrored_midplane_carries_no_flux():
         L = 3e-14 * g.volumes * g.hemisphere_factor * (np.arange(N_R) < N_R - N_BC)[:, None, None]
         out.append(diffusion_fill(g, rho, _grey_tables(), T, terr, L, visits=visits)[0])
     np.testing.assert_allclose(out[1][0, :, :, 0], out[0][0, :, :3, 0], rtol=1e-8)
+
+
+def test_tau_all_fills_deep_cells_whatever_their_statistics():
+    """tau_all: deep cells are filled even when well sampled; the cells within tau_all of the
+    grid's inner edge (the directly illuminated rim) keep their MC values."""
+    grid = _shell()
+    rho = np.full((1,) + grid.shape, RHO * 1e-4)  # tau ~ 150 per shell width
+    T = np.full((1,) + grid.shape, 100.0)
+    terr = np.full_like(T, 1e-3)  # everything well sampled
+    visits = np.full(grid.shape, 10_000)
+    Tf, info = diffusion_fill(grid, rho, _grey_tables(), T, terr, None, visits=visits)
+    assert info.n_filled == 0
+    Tf, info = diffusion_fill(grid, rho, _grey_tables(), T, terr, None, visits=visits, tau_all=3.0)
+    chi_dr = RHO * 1e-4 * KAPPA * np.diff(grid.r_walls)
+    inner = np.cumsum(chi_dr) - 0.5 * chi_dr <= 3.0
+    assert inner.any() and not info.filled[inner].any()
+    assert info.filled[~inner].any()
+    np.testing.assert_allclose(Tf, 100.0, rtol=1e-9)  # isothermal boundary, no heating

@@ -40,6 +40,10 @@ __all__ = ["DiffusionInfo", "rosseland_extinction", "diffusion_fill"]
 REL_MAX = 0.1  # cells with a relative MC temperature error above this (or fewer packet events than
 VISITS_MIN = 30  # this; a starved cell's own heating can make its estimate look precise) ...
 TAU_MIN = 3.0  # ... that lie deeper than this Rosseland optical depth (from the pole) are filled
+TAU_ALL = np.inf  # cells deeper than this (from the pole and from the inner edge) are filled whatever their
+#                  statistics. tau_all = 3 cut the seed-to-seed 345 GHz flux scatter of a 1e5-packet mcrt-2d run
+#                  of a 30 au disc from 3.9 % to 0.85 % (the sub-batch error misses rare long random walks;
+#                  docs/rt.md); not yet the default: the ladder and auto-vs-max numbers were measured without it
 N_PICARD = 6
 PICARD_TOL = 1e-3  # relative change of T between Picard iterations (MC noise is ~1e-2)
 DIRECT_MAX = 30_000  # unknowns up to which the system is factorised directly; above: preconditioned CG
@@ -169,7 +173,7 @@ def _tau_from_pole(grid, chi):
 
 def diffusion_fill(grid, rho, tables, temperature, t_error, heat_source=None, *, visits=None,
                    rel_max: float = REL_MAX, visits_min: int = VISITS_MIN, tau_min: float = TAU_MIN,
-                   n_picard: int = N_PICARD, fill_mask=None, t_init=None):
+                   n_picard: int = N_PICARD, fill_mask=None, t_init=None, tau_all: float = TAU_ALL):
     """Monte Carlo temperatures with optically thick, poorly sampled cells replaced by the
     diffusion solution (module docstring). Returns (T (n_s, n_r, n_theta, n_phi) [K], DiffusionInfo).
 
@@ -178,7 +182,8 @@ def diffusion_fill(grid, rho, tables, temperature, t_error, heat_source=None, *,
     ``visits``; heat_source: internal luminosity per cell [erg/s, both hemispheres of a mirrored
     grid] or None. fill_mask: fill exactly these cells (bool, grid shape) instead of choosing them
     (the half runs of an MC estimate use the full run's choice, so that their difference measures
-    the full run's noise). t_init: a starting temperature for the Picard iteration (grid or
+    the full run's noise). tau_all: also fill every cell deeper than this Rosseland optical
+    depth both from the pole and from the grid's inner edge, whatever its statistics. t_init: a starting temperature for the Picard iteration (grid or
     species x grid shape; e.g. the full run's filled answer)."""
     t0 = time.perf_counter()
     rho = np.asarray(rho, dtype=np.float64)
@@ -206,7 +211,14 @@ def diffusion_fill(grid, rho, tables, temperature, t_error, heat_source=None, *,
     rho_c = rho.reshape(S, N)
     chi = rosseland_extinction(tables, rho_c, T_guess.ravel()).reshape(shape)
     tau = _tau_from_pole(grid, chi)
-    fill = dust & (rel > rel_max) & (tau > tau_min) if fill_mask is None else dust & np.asarray(fill_mask, bool)
+    if fill_mask is None:
+        fill = dust & (rel > rel_max) & (tau > tau_min)
+        if np.isfinite(tau_all):
+            dr = np.diff(np.asarray(grid.r_walls, dtype=np.float64))[:, None, None] * chi
+            tau_r = np.cumsum(dr, axis=0) - 0.5 * dr  # from the inner edge (the star's side)
+            fill |= dust & (tau > tau_all) & (tau_r > tau_all)
+    else:
+        fill = dust & np.asarray(fill_mask, bool)
     n_fill = int(fill.sum())
     hf = float(grid.hemisphere_factor)
     L = (np.zeros(shape) if heat_source is None else np.asarray(heat_source, dtype=np.float64)) / hf
