@@ -116,7 +116,7 @@ def figure(scans, path):
                 a.contour(X, Y, np.nan_to_num(p), levels=[0.5], colors="orange", linewidths=1.6)
             # the verdict's model range (docs/fidelity.md): p = 0.5 at S/N x (1 -/+ 25 %)
             for fac in (1 - pipeline.SEMI_ANALYTIC_SNR_REL_ERROR, 1 + pipeline.SEMI_ANALYTIC_SNR_REL_ERROR):
-                pe = np.vectorize(lambda x: float(CAL.probability(x)))(np.nan_to_num(snr) * fac)
+                pe = CAL.probability(np.nan_to_num(snr) * fac)
                 if np.nanmax(pe) >= 0.5 > np.nanmin(pe):
                     a.contour(X, Y, pe, levels=[0.5], colors="orange", linewidths=0.8, linestyles="--")
             ok = (np.nan_to_num(p) >= 0.5) & ~frag

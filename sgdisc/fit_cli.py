@@ -93,17 +93,9 @@ def _fit_options(doc: dict, cfg: dict) -> dict:
 
 def load_fit_config(path) -> tuple[dict, dict]:
     """(scene config validated by ``sgdisc.pipeline``, [fit] options)."""
-    import tomllib
-
     from . import pipeline
 
-    p = pathlib.Path(path)
-    if not p.is_file():
-        raise ValueError(f"config: file {str(path)!r} not found")
-    try:
-        doc = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"config: {path}: invalid TOML ({exc})") from None
+    doc = pipeline.read_toml(path)
     fdoc = doc.pop("fit", {})
     if not isinstance(fdoc, dict):
         raise ValueError("fit: must be a table [fit]")

@@ -197,18 +197,20 @@ def validate_config(doc: dict) -> dict:
     return cfg
 
 
-def load_config(source) -> dict:
-    """Read and validate a TOML config (a path, or None for the default scene)."""
-    if source is None:
-        return validate_config({})
+def read_toml(source) -> dict:
+    """The TOML document at ``source`` (a path), with clear errors for a missing file or bad TOML."""
     path = pathlib.Path(source)
     if not path.is_file():
         raise ValueError(f"config: file {str(source)!r} not found")
     try:
-        doc = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"config: {source}: invalid TOML ({exc})") from None
-    return validate_config(doc)
+
+
+def load_config(source) -> dict:
+    """Read and validate a TOML config (a path, or None for the default scene)."""
+    return validate_config({} if source is None else read_toml(source))
 
 
 def pwv_for(freq_ghz, pwv_mm, freqs=None) -> float:
@@ -331,37 +333,6 @@ def choose_fidelity(cfg: dict, beams: dict, qmax: dict, r_edge_au: float, profil
     return choice
 
 
-def mc_noise_over_sigma(camera, rho, temperature, t_error, opacities, freqs, beams, rms, pixel_arcsec, seed=0,
-                        axisymmetric=False, return_noise=False):
-    """RMS of the Monte Carlo noise in the beam-convolved image over the scene's noise, per frequency.
-
-    The MC temperature error (``MCResult.t_error``, 1 sigma per cell from independent sub-batches)
-    is drawn once as independent Gaussian cell errors and pushed through the ray tracer to first
-    order (a forward-mode JVP of ``render_image`` in T), then convolved with the beam [Jy/beam];
-    its RMS over the pixels where the disc emits, divided by the thermal noise sigma [Jy/beam].
-    ``axisymmetric``: the temperature came from an azimuthally averaged run (mcrt-2d), so one
-    error per (r, theta) ring, the same at every phi. ``return_noise``: also return the drawn MC
-    noise sky images (n_freq, ny, nx) [Jy/pixel] (for the bias of the spiral statistic)."""
-    import jax
-    import jax.numpy as jnp
-
-    from .observe.beam import convolve_beam
-    from .rt import render_image
-
-    shp = np.shape(temperature)
-    xi = np.random.default_rng(seed + 7919).standard_normal(shp[:-1] + (1,) if axisymmetric else shp)
-    dT = np.broadcast_to(np.asarray(t_error) * xi, shp)
-    T0 = jnp.asarray(temperature)
-    img, dimg = jax.jvp(lambda T: render_image(camera, rho, T, opacities, freq_ghz=freqs), (T0,), (jnp.asarray(dT),))
-    out = {}
-    for k, f in enumerate(freqs):
-        conv = np.asarray(convolve_beam(dimg[k], beams[f], pixel_arcsec))
-        emit = np.asarray(convolve_beam(img[k], beams[f], pixel_arcsec))
-        mask = emit > 0.01 * emit.max()
-        out[f] = float(np.sqrt(np.mean(conv[mask] ** 2)) / rms[f]) if np.any(mask) else 0.0
-    return (out, np.asarray(dimg)) if return_noise else out
-
-
 def mc_image_noise(camera, rho, parts, opacities, freqs, beams, rms, pixel_arcsec, star=None):
     """Monte Carlo noise of the image from the run's independent part estimates.
 
@@ -369,7 +340,8 @@ def mc_image_noise(camera, rho, parts, opacities, freqs, beams, rms, pixel_arcse
     filled in on the full run's cells; ``TemperatureResult.parts``). With I_p their images, the full
     run's image noise has the per-pixel variance sum_p (I_p - I_mean)^2 / (P (P - 1)) (unbiased, P - 1
     degrees of freedom), cell-to-cell correlations of the MC error, starved cells and the
-    nonlinearity of T(E) included, unlike the linearised ``mc_noise_over_sigma``.
+    nonlinearity of T(E) included (an independent-cell linearised estimate was 2.5-6x too small;
+    docs/rt.md).
     Returns ({freq: sqrt(mean over the emitting pixels of that variance, beam-convolved) / sigma},
     d (P, n_freq, ny, nx) [Jy/pixel]) with d_p = (I_p - I_mean)/sqrt(P (P - 1)), so that
     E[sum_p d_p^T A d_p] = tr(A Cov_MC) for any A (used to debias the spiral statistic)."""
@@ -404,16 +376,14 @@ def _note_diffusion(fid, T):
 
 def _debiased_snr(sig, sig_mc, P):
     """Matched-filter S/N with the Monte Carlo noise's power removed: the template s = s_true + n_mc
-    has E|s|^2 = |s_true|^2 + |n_mc|^2 (and the same for s^T C s), so both sums are corrected with
-    an estimate of the MC noise's: sig_mc is one independent draw n_mc (same statistics), or a
-    stack of scaled deviations d_p (``mc_image_noise``) whose summed sums estimate them; then
-    S/N = (s.s - n.n)/sqrt(sCs - nCn)."""
+    has E|s|^2 = |s_true|^2 + E|n_mc|^2 (and the same for s^T C s); sig_mc is a stack of MC-noise
+    images whose summed sums estimate those expectations (one independent draw, or the scaled part
+    deviations of ``mc_image_noise``); S/N = (s.s - n.n)/sqrt(sCs - nCn)."""
     from .detect import matched_filter_sums
 
     n1, v1 = (float(x) for x in matched_filter_sums(sig, P))
-    stack = sig_mc if np.ndim(sig_mc) > np.ndim(sig) else [sig_mc]
     n0 = v0 = 0.0
-    for d in stack:
+    for d in sig_mc:
         a, b = (float(x) for x in matched_filter_sums(d, P))
         n0, v0 = n0 + a, v0 + b
     num, var = n1 - n0, v1 - v0
@@ -615,15 +585,19 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
     if model is not None:
         kabs, ksca, g, lam = model.dust_opacities()
         opac = [dict(lam_um=lam, kabs=kabs[i], ksca=ksca[i], g=g[i]) for i in range(kabs.shape[0])]
+
+    def mc_temperature(n_packets):  # star + accretion heating + T_irr, diffusion fill-in
+        return rt.dust_temperature(t_model, model.grid, rho=model.rho_dust, opacities=opac, star=star,
+                                   t_irr=d["t_irr_k"], n_packets=n_packets, seed=int(cfg["seed"]), profile=prof,
+                                   accretion_heating=True, rho_gas=model.rho_gas, config=_mc_config(),
+                                   diffusion=True)
+
     if model is None:
         T = None  # thin images evaluate the semi-analytic T(R) themselves
     elif t_model == "semi-analytic":
         T = rt.dust_temperature(t_model, model.grid, rho=model.rho_dust, profile=prof, t_irr=d["t_irr_k"], star=star)
     else:
-        T = rt.dust_temperature(t_model, model.grid, rho=model.rho_dust, opacities=opac, star=star,
-                                t_irr=d["t_irr_k"], n_packets=int(fid["n_photons"]["value"]), seed=int(cfg["seed"]),
-                                profile=prof, accretion_heating=True, rho_gas=model.rho_gas,
-                                config=_mc_config(), diffusion=True)
+        T = mc_temperature(int(fid["n_photons"]["value"]))
     temperature = None if T is None else np.asarray(T.temperature)
     _note_diffusion(fid, T)
     tick("temperature", t0)
@@ -662,10 +636,7 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
             if rescale and worst > MC_NOISE_TARGET and n_ph < MC_MAX_PACKETS:
                 n_new = int(min(MC_MAX_PACKETS, math.ceil(n_ph * (worst / MC_NOISE_TARGET) ** 2 * 1.1)))
                 log(f"  MC image noise {worst:.3g} sigma > {MC_NOISE_TARGET:g} sigma at {n_ph} packets: rerun with {n_new}")
-                T = rt.dust_temperature(t_model, model.grid, rho=model.rho_dust, opacities=opac, star=star,
-                                        t_irr=d["t_irr_k"], n_packets=n_new, seed=int(cfg["seed"]),
-                                        profile=prof, accretion_heating=True, rho_gas=model.rho_gas,
-                                        config=_mc_config(), diffusion=True)
+                T = mc_temperature(n_new)
                 temperature = np.asarray(T.temperature)
                 _note_diffusion(fid, T)
                 imgs = np.asarray(rt.render_image(cam, model.rho_dust, temperature, opac, freq_ghz=freqs, star=star))
@@ -945,8 +916,7 @@ def _detect_compute(points, options):
     cal = _det.load_calibration()
     if cal is not None:
         snr = vals["snr_spiral"]
-        lo = np.array([float(cal.probability(x)) for x in snr * (1 - model_err)])
-        hi = np.array([float(cal.probability(x)) for x in snr * (1 + model_err)])
+        lo, hi = cal.probability(snr * (1 - model_err)), cal.probability(snr * (1 + model_err))
         vals["p_detect_model_lo"], vals["p_detect_model_hi"] = lo, hi
         vals["verdict_robust"] = (lo >= 0.5) == (hi >= 0.5)
     status[invalid] = -3  # sgdisc.scan.STATUS_INVALID_INPUT: r_out <= r_in

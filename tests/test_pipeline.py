@@ -70,7 +70,6 @@ def test_cli_tiny_scene_writes_everything(tiny_run):
 def test_single_size_bin_gives_the_same_image():
     # the fidelity claim behind n_sizes = 1: well-mixed dust at one temperature emits
     # sum_i rho_i kappa_i, which the mass-weighted bin opacities preserve
-    import sgdisc
     from sgdisc import dust, rt, structure
 
     p = sgdisc.solve_disc(1e-7, 20.0)
@@ -179,40 +178,6 @@ fidelity = "run"
         assert bool(f["detect/arm_detected"][0]) == s["spiral_check_noisy"]["detected"]
 
 
-def test_mc_noise_over_sigma_is_the_linearised_image_noise():
-    # the JVP of the ray tracer against a finite difference with the same cell errors, and the
-    # beam-convolved RMS over sigma scales linearly with the temperature error
-    import jax.numpy as jnp
-
-    from sgdisc import dust as _dust, rt, structure
-    from sgdisc.observe import Beam
-    from sgdisc.observe.beam import convolve_beam
-
-    prof = sgdisc.solve_disc(1e-7, 30.0)
-    model = structure.build_disc_model(prof, spiral=structure.make_spiral_params(m=4),
-                                       dust=_dust.make_dust_params(n_dust=1))
-    kabs, ksca, g, lam = model.dust_opacities()
-    opac = [dict(lam_um=lam, kabs=kabs[0], ksca=ksca[0], g=g[0])]
-    T = np.asarray(rt.dust_temperature("semi-analytic", model.grid, rho=model.rho_dust, profile=prof).temperature)
-    cam = rt.make_camera(model.grid, 32, pixel_arcsec=0.02, distance_pc=140.0)
-    beam = Beam(0.06, 0.05, 10.0)
-    terr = 0.01 * T
-    r1 = pipeline.mc_noise_over_sigma(cam, model.rho_dust, T, terr, opac, [345.0], {345.0: beam}, {345.0: 1e-5},
-                                      0.02, seed=3)
-    r2 = pipeline.mc_noise_over_sigma(cam, model.rho_dust, T, 2 * terr, opac, [345.0], {345.0: beam},
-                                      {345.0: 1e-5}, 0.02, seed=3)
-    assert r2[345.0] == pytest.approx(2 * r1[345.0], rel=1e-9)
-    # finite difference with the same draw
-    xi = np.random.default_rng(3 + 7919).standard_normal(T.shape)
-    f = lambda TT: np.asarray(rt.render_image(cam, model.rho_dust, jnp.asarray(TT), opac, freq_ghz=[345.0]))[0]
-    h = 1e-3
-    d_img = (f(T + h * terr * xi) - f(T - h * terr * xi)) / (2 * h)
-    conv = np.asarray(convolve_beam(d_img, beam, 0.02))
-    emit = np.asarray(convolve_beam(f(T), beam, 0.02))
-    mask = emit > 0.01 * emit.max()
-    assert r1[345.0] == pytest.approx(np.sqrt(np.mean(conv[mask] ** 2)) / 1e-5, rel=1e-5)
-
-
 def test_debiased_snr_removes_monte_carlo_noise_power():
     # white noise power P = 1: S/N = |s|; adding independent noise n inflates it to
     # sqrt(|s|^2 + N sigma^2); the debiased statistic returns |s| on average (cross term 2 s.n has
@@ -226,7 +191,7 @@ def test_debiased_snr_removes_monte_carlo_noise_power():
     for _ in range(200):
         n1, n2 = 0.02 * rng.standard_normal((2, 64, 64))
         raw.append(float(np.sqrt(np.sum((s_true + n1) ** 2))))
-        deb.append(pipeline._debiased_snr(s_true + n1, n2, P))
+        deb.append(pipeline._debiased_snr(s_true + n1, [n2], P))
     assert np.mean(raw) > 1.2 * snr_true  # the bias being removed is real
     assert np.mean(deb) == pytest.approx(snr_true, rel=0.03)
 

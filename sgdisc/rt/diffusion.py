@@ -202,16 +202,15 @@ def diffusion_fill(grid, rho, tables, temperature, t_error, heat_source=None, *,
     if visits is not None:
         rel = np.where(np.asarray(visits) < visits_min, np.inf, rel)
     T_cell = u_mc ** 0.25
-    # optical depth from the pole with chi_R at the MC temperature, each (r, phi) column's mass-weighted
-    # mean where a cell's own value is unreliable
-    col_T = (np.sum(rho_tot * grid.volumes * T_cell, axis=1, keepdims=True)
-             / np.maximum(np.sum(rho_tot * grid.volumes, axis=1, keepdims=True), 1e-300))
-    T_guess = np.where(rel > rel_max, np.broadcast_to(col_T, shape), T_cell)
-    T_guess = np.maximum(T_guess, 3.0)
     rho_c = rho.reshape(S, N)
-    chi = rosseland_extinction(tables, rho_c, T_guess.ravel()).reshape(shape)
-    tau = _tau_from_pole(grid, chi)
     if fill_mask is None:
+        # optical depth from the pole with chi_R at the MC temperature, each (r, phi) column's mass-weighted
+        # mean where a cell's own value is unreliable
+        col_T = (np.sum(rho_tot * grid.volumes * T_cell, axis=1, keepdims=True)
+                 / np.maximum(np.sum(rho_tot * grid.volumes, axis=1, keepdims=True), 1e-300))
+        T_guess = np.maximum(np.where(rel > rel_max, np.broadcast_to(col_T, shape), T_cell), 3.0)
+        chi = rosseland_extinction(tables, rho_c, T_guess.ravel()).reshape(shape)
+        tau = _tau_from_pole(grid, chi)
         fill = dust & (rel > rel_max) & (tau > tau_min)
         if np.isfinite(tau_all):
             dr = np.diff(np.asarray(grid.r_walls, dtype=np.float64))[:, None, None] * chi
@@ -219,6 +218,7 @@ def diffusion_fill(grid, rho, tables, temperature, t_error, heat_source=None, *,
             fill |= dust & (tau > tau_all) & (tau_r > tau_all)
     else:
         fill = dust & np.asarray(fill_mask, bool)
+        T_guess = np.maximum(T_cell, 3.0)
     n_fill = int(fill.sum())
     hf = float(grid.hemisphere_factor)
     L = (np.zeros(shape) if heat_source is None else np.asarray(heat_source, dtype=np.float64)) / hf
