@@ -22,8 +22,11 @@ Sigma, since imposing Toomre Q fixes Sigma(T) monotonically):
 The solution is the largest-Sigma (largest-T) root of ln Mdot(T) = ln Mdot_imposed: a
 bracketing scan on a ln T grid (with the Bell & Lin regime boundaries added as nodes, since
 rho0 = Omega^2/(2 pi G Q^2) does not depend on T at fixed r) from the top down, then
-bisection. Where no root exists above T_irr the disc is irradiation-dominated: alpha_grav = 0,
-cs set by T_irr, Sigma = Mdot Omega / (3 pi alpha_visc cs^2), Q > Q_target. Where alpha exceeds
+bisection. Where no root exists above T_irr the disc sits at T = T_irr, cs set by T_irr: if
+alpha_visc alone carries Mdot with Q >= Q_target it is irradiation-dominated (alpha_grav = 0,
+Sigma = Mdot Omega / (3 pi alpha_visc cs^2)); otherwise it is self-gravitating at T_irr (Kratter &
+Murray-Clay 2011): Sigma = cs Omega/(pi G Q), alpha = Mdot Omega/(3 pi cs^2 Sigma) > alpha_visc, the
+T -> T_irr+ limit of the root (status ok). Where alpha exceeds
 alpha_crit the disc fragments; it is truncated at the first fragmenting radius (Sigma = 0
 outside), as in Hall et al. (2016). Gradients through the root by implicit differentiation
 (``jax.custom_jvp``): dT*/dtheta = -(dF/dtheta)/(dF/dT).
@@ -45,10 +48,10 @@ from .bell_lin_opacity import crossing_temperature_list, log_opacity, log_opacit
 from .eos import EquationOfState
 
 # --- per-radius status codes (DiscProfile.status) ---
-STATUS_OK = 0  # self-gravitating, Q = Q_target, alpha <= alpha_crit
+STATUS_OK = 0  # self-gravitating, Q = Q_target, alpha <= alpha_crit (T > T_irr, or T = T_irr with alpha_grav > 0)
 STATUS_FRAGMENTING = 1  # the first radius (from inside) where alpha > alpha_crit
 STATUS_TRUNCATED = 2  # outside the fragmentation radius: Sigma = 0
-STATUS_IRRADIATED = 3  # T would fall below T_irr: alpha_grav = 0, alpha = alpha_visc, Q > Q_target
+STATUS_IRRADIATED = 3  # T would fall below T_irr and alpha_visc carries Mdot: alpha_grav = 0, T = T_irr, Q >= Q_target
 STATUS_NO_ROOT = 4  # no Sigma gives the imposed Mdot in the search range: all fields 0
 STATUS_NAMES = {
     STATUS_OK: "ok",
@@ -404,35 +407,54 @@ def _solve_radius(ln_r, ln_mstar, ln_mdot, t_irr, alpha_visc, physics, settings)
     ln_rho0_i = jnp.log(rho0_i)
     kappa_i = jnp.exp(log_opacity(ln_rho0_i, ln_t_irr, smooth_width=physics.opacity_smooth_width))
     tau_i = kappa_i * sigma_i * (0.5 if physics.cooling == "physical" else 1.0)
-    irradiated = (code == 1) & (t_irr >= settings.t_min) & (alpha_i > 0)
+    # --- T_irr-floored Q = 2 branch: T = T_irr, Sigma = Sigma_Q(T_irr), alpha from Mdot ---
+    # Where alpha_i would leave Q < Q_target at T_irr (Mdot > 3 pi alpha_i cs^2 Sigma_Q/Omega) the disc
+    # is unstable at T_irr and self-regulates to Q = Q_target with alpha = Mdot Omega/(3 pi cs^2 Sigma_Q)
+    # (Kratter & Murray-Clay 2011; Rafikov 2009). It is the T -> T_irr+ limit of the Q = 2 root: F jumps
+    # from ln(Mdot_visc/Mdot) < 0 at T_irr to > 0 within T_irr (1 + 1e-9) (Lambda ~ T^4 - T_irr^4 is
+    # large against Omega^2 Mdot), below the scan's lower end. cooling, t_cool, beta are the Gammie
+    # values that balance alpha_grav there: beta = 4/(9 gamma (gamma-1) alpha_grav).
+    sigma_f = jnp.sqrt(cs2_i) * omega / (math.pi * const.G * q)
+    alpha_f = mdot * omega / (3.0 * math.pi * cs2_i * sigma_f)
+    floored = (code == 1) & (t_irr >= settings.t_min) & (alpha_f > alpha_i)
+    irradiated = (code == 1) & (t_irr >= settings.t_min) & (alpha_i > 0) & ~floored
+    ag_f = jnp.where(floored, alpha_f - alpha_visc, 1.0)  # alpha_f > alpha_i >= alpha_floor: alpha = ag + av
+    beta_f = 4.0 / (9.0 * g_i * (g_i - 1.0) * ag_f)
+    t_cool_f = beta_f / omega
+    cooling_f = (sigma_f if physics.cooling == "physical" else 1.0) * cs2_i / (g_i * (g_i - 1.0) * t_cool_f)
+    rho0_f = omega**2 / (2.0 * math.pi * const.G * q * q)
+    ln_rho0_f = jnp.log(rho0_f)
+    kappa_f = jnp.exp(log_opacity(ln_rho0_f, ln_t_irr, smooth_width=physics.opacity_smooth_width))
+    tau_f = kappa_f * sigma_f * (0.5 if physics.cooling == "physical" else 1.0)
     ok = code == 0
     zero = jnp.zeros_like(x)
 
-    def pick(sg, irr):
-        return jnp.where(ok, sg, jnp.where(irradiated, irr, zero))
+    def pick(sg, irr, flo):
+        return jnp.where(ok, sg, jnp.where(floored, flo, jnp.where(irradiated, irr, zero)))
 
-    cs = pick(st["cs"], jnp.sqrt(cs2_i))
-    sigma = pick(st["sigma"], sigma_i)
+    cs = pick(st["cs"], jnp.sqrt(cs2_i), jnp.sqrt(cs2_i))
+    sigma = pick(st["sigma"], sigma_i, sigma_f)
     out = dict(
         omega=omega,
         sigma=sigma,
         cs=cs,
-        temperature=pick(st["temperature"], t_irr_safe),
-        gamma=pick(st["gamma"], g_i),
-        mu=pick(st["mu"], mu_i),
+        temperature=pick(st["temperature"], t_irr_safe, t_irr_safe),
+        gamma=pick(st["gamma"], g_i, g_i),
+        mu=pick(st["mu"], mu_i, mu_i),
         h=cs / omega,
-        h_sg=pick(st["cs"] ** 2 / (math.pi * const.G * st["sigma"]), h_sg_i),
-        rho0=pick(st["rho0"], rho0_i),
-        kappa=pick(st["kappa"], kappa_i),
-        tau=pick(st["tau"], tau_i),
-        cooling=pick(st["cooling"], zero),  # no net cooling at T = T_irr
-        t_cool=pick(st["t_cool"], zero),
-        beta=pick(st["beta"], zero),
-        alpha_grav=pick(st["alpha_grav"], zero),
-        alpha=pick(st["alpha"], alpha_i),
-        toomre_q=jnp.where(ok, q, jnp.where(irradiated, cs * omega / (math.pi * const.G * jnp.maximum(sigma, 1e-300)), zero)),
-        regime=jnp.where(ok | irradiated, regime_index(jnp.where(ok, st["ln_rho0"], ln_rho0_i), jnp.where(ok, x, ln_t_irr)), 0),
-        status=jnp.where(ok, STATUS_OK, jnp.where(irradiated, STATUS_IRRADIATED, STATUS_NO_ROOT)).astype(jnp.int32),
+        h_sg=pick(st["cs"] ** 2 / (math.pi * const.G * st["sigma"]), h_sg_i, q * jnp.sqrt(cs2_i) / omega),
+        rho0=pick(st["rho0"], rho0_i, rho0_f),
+        kappa=pick(st["kappa"], kappa_i, kappa_f),
+        tau=pick(st["tau"], tau_i, tau_f),
+        cooling=pick(st["cooling"], zero, cooling_f),  # no net cooling at T = T_irr on the irradiated branch
+        t_cool=pick(st["t_cool"], zero, t_cool_f),
+        beta=pick(st["beta"], zero, beta_f),
+        alpha_grav=pick(st["alpha_grav"], zero, ag_f),
+        alpha=pick(st["alpha"], alpha_i, alpha_f),
+        toomre_q=jnp.where(ok | floored, q, jnp.where(irradiated, cs * omega / (math.pi * const.G * jnp.maximum(sigma, 1e-300)), zero)),
+        regime=jnp.where(ok | irradiated | floored,
+                         regime_index(jnp.where(ok, st["ln_rho0"], jnp.where(floored, ln_rho0_f, ln_rho0_i)), jnp.where(ok, x, ln_t_irr)), 0),
+        status=jnp.where(ok | floored, STATUS_OK, jnp.where(irradiated, STATUS_IRRADIATED, STATUS_NO_ROOT)).astype(jnp.int32),
     )
     return out
 

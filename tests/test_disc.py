@@ -128,6 +128,37 @@ def test_irradiation_dominated_branch():
     assert np.all(np.asarray(spiral_amplitude(prof))[irr] == 0.0)
 
 
+def test_self_gravitating_at_t_irr_fragments_and_differentiates():
+    """On the T_irr-floored Q = 2 branch alpha = G Q Mdot/(3 cs^3) (Mdot = 3 pi alpha cs^2 Sigma/Omega,
+    Sigma = cs Omega/(pi G Q)), so a large enough Mdot fragments there like anywhere else; gradients
+    of Sigma and alpha (closed forms in T_irr, Mdot, Omega) match central differences.
+    ('physical' only: with 'hall2016' a root above T_irr persists at these radii.)"""
+    phys = DiscPhysics.physical()
+    t_irr, av, r_in = 300.0, 0.01, 5000 * c.AU
+    gamma, mu = (float(v) for v in phys.eos.gamma_mu(jnp.log(t_irr)))
+    cs3 = (gamma * c.K_B * t_irr / (mu * c.M_H)) ** 1.5
+    mdot = 1.2 * (phys.alpha_crit + av) * 3 * cs3 / (c.G * phys.q_toomre)  # alpha_grav = 1.2 alpha_crit + 0.2 av
+    prof = solve_disc_cgs(mdot, c.M_SUN, t_irr, av, r_in, 2 * r_in, preset=phys, n_radii=8)
+    theta = (jnp.log(prof.omega[0]), jnp.log(prof.mdot), prof.t_irr, prof.alpha_visc)
+    assert int(_bracket_and_refine(theta, phys, SolverSettings())[1]) == 1  # no root above T_irr
+    st = np.asarray(prof.status)
+    assert st[0] == STATUS_FRAGMENTING and np.all(st[1:] == STATUS_TRUNCATED)
+    assert float(prof.temperature[0]) == t_irr and float(prof.alpha[0]) == pytest.approx(c.G * 2 * mdot / (3 * cs3), rel=1e-12)
+
+    def field(name, ln_mdot, t):
+        p = solve_disc_cgs(jnp.exp(ln_mdot) * c.MSUN_PER_YR, c.M_SUN, t, av, r_in, 2 * r_in, preset=phys, n_radii=8)
+        return getattr(p, name)[-1]
+
+    x = (math.log(1e-5), t_irr)
+    at_x = solve_disc_cgs(1e-5 * c.MSUN_PER_YR, c.M_SUN, t_irr, av, r_in, 2 * r_in, preset=phys, n_radii=8)
+    assert int(at_x.status[-1]) == STATUS_OK and float(at_x.temperature[-1]) == t_irr  # on the floored branch
+    for name in ("sigma", "alpha", "alpha_grav"):
+        fn = lambda lm, t, name=name: field(name, lm, t)  # noqa: E731
+        grads = jax.grad(fn, argnums=(0, 1))(*x)
+        for i, h in enumerate((1e-4, 1e-3)):
+            assert float(grads[i]) == pytest.approx(float(_fd(fn, x, i, h)), rel=1e-6)
+
+
 def test_disc_mass_integration_converges():
     """Trapezoid in ln r is second order: halving the step cuts the error ~4x."""
     masses = [float(disc_mass(solve_disc(1e-7, 100.0, n_radii=n))) for n in (65, 129, 257, 1025)]

@@ -38,7 +38,15 @@ def _dense_residual(theta, phys, x_from, n=4000):
     return np.asarray(jax.vmap(lambda x: _ln_mdot_residual(x, theta, phys))(xs))
 
 
-# derandomize: CI sees the same examples every run (a random draw found the known gap below)
+def _mdot_visc_at_q(omega, t_irr, alpha, phys):
+    """Mdot = 3 pi alpha cs^2 Sigma_Q / Omega carried at T = T_irr, Q = Q_target by alpha alone."""
+    gamma, mu = phys.eos.gamma_mu(jnp.log(t_irr))
+    cs2 = float(gamma) * c.K_B * t_irr / (float(mu) * c.M_H)
+    sigma_q = math.sqrt(cs2) * omega / (math.pi * c.G * phys.q_toomre)
+    return 3 * math.pi * alpha * cs2 * sigma_q / omega
+
+
+# derandomize: CI sees the same examples every run (a random draw found the T_irr-floored gap below)
 @settings(max_examples=int(__import__('os').environ.get('SGDISC_HYP_N', 60)), deadline=None,
           suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 @given(
@@ -62,7 +70,14 @@ def test_solver_never_nan_and_roots_are_largest(log_mdot, log_r_in, log_span, ms
     assert set(np.unique(status)) <= set(STATUS_NAMES)
     for i in range(N_R):
         theta = (jnp.log(prof.omega[i]), jnp.log(prof.mdot), prof.t_irr, prof.alpha_visc)
-        if status[i] in (STATUS_OK, STATUS_FRAGMENTING):
+        if status[i] in (STATUS_OK, STATUS_FRAGMENTING) and float(prof.temperature[i]) == t_irr:
+            # self-gravitating at T_irr: no root above T_irr, and alpha_visc alone would leave Q < Q_target
+            lo = math.log(max(t_irr * (1 + 1e-9), 1.0))
+            assert np.all(_dense_residual(theta, phys, lo) > 0)
+            alpha_i = max(float(prof.alpha_visc), phys.alpha_floor)
+            assert float(prof.mdot) > _mdot_visc_at_q(float(prof.omega[i]), t_irr, alpha_i, phys)
+            assert float(prof.toomre_q[i]) == phys.q_toomre and float(prof.alpha_grav[i]) > 0
+        elif status[i] in (STATUS_OK, STATUS_FRAGMENTING):
             x = jnp.log(prof.temperature[i])
             assert _is_root(float(x), theta, phys)
             assert np.all(_dense_residual(theta, phys, x + 1e-5) > 0), "missed a larger root"
@@ -76,13 +91,48 @@ def test_solver_never_nan_and_roots_are_largest(log_mdot, log_r_in, log_span, ms
             assert float(prof.sigma[i]) == 0.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known solver gap, found by a random hypothesis draw: at Mdot = 1e-5 Msun/yr, 1000-10000 au, "
-    "T_irr = 180 K the irradiated branch (T = T_irr, alpha = alpha_visc) has Q = 0.63 < Q_target; "
-    "such radii should be self-gravitating at T_irr (alpha_grav > 0), not 'irradiation-dominated'"))
 def test_irradiated_branch_keeps_q_above_target_at_extreme_mdot():
+    """The draw that found the gap: at Mdot = 1e-5 Msun/yr, 1000-10000 au, T_irr = 180 K the
+    irradiated branch (alpha = alpha_visc) would have Q = 0.63 < Q_target; these radii must come out
+    self-gravitating at T_irr instead (checked by the property test's branch conditions)."""
     test_solver_never_nan_and_roots_are_largest.hypothesis.inner_test(
         log_mdot=-5.0, log_r_in=3.0, log_span=1.0, mstar=1.0, t_irr=180.0, preset="physical")
+
+
+@pytest.mark.parametrize("preset", ["physical", "hall2016"])
+def test_self_gravitating_at_t_irr(preset):
+    """Where alpha_visc at T_irr would give Q < Q_target the disc is Q = 2 at T = T_irr (Kratter &
+    Murray-Clay 2011): steady accretion Mdot = 3 pi nu Sigma, nu = alpha cs^2/Omega, fixes
+    alpha = Mdot Omega/(3 pi cs^2 Sigma) > alpha_visc, and alpha_grav = alpha - alpha_visc > 0 with the
+    Gammie beta = 4/(9 gamma (gamma-1) alpha_grav). It is the T -> T_irr+ limit of the Q = 2 root:
+    F < 0 at T_irr exactly (alpha_grav = 0) and F > 0 from T_irr (1 + 1e-9) on, so the root lies within
+    1e-9 of T_irr, and Sigma_Q there equals Sigma_Q(T_irr) to the solver's tolerance (5e-10)."""
+    phys = DiscPhysics.from_name(preset)
+    mdot, t_irr, av = 1e-5 * c.MSUN_PER_YR, 180.0, 0.01
+    if preset == "hall2016":
+        t_irr = 300.0  # at 180 K its (Sigma-free) beta still puts the root above T_irr (1 + 1e-9) here
+    prof = solve_disc_cgs(mdot, c.M_SUN, t_irr, av, 1000 * c.AU, 10000 * c.AU, preset=phys, n_radii=N_R)
+    status = np.asarray(prof.status)
+    at_t_irr = np.asarray(prof.temperature) == t_irr
+    assert at_t_irr.sum() >= 5 and np.all(status[at_t_irr] == STATUS_OK)
+    om, cs, sig = (np.asarray(getattr(prof, f))[at_t_irr] for f in ("omega", "cs", "sigma"))
+    alpha, ag, beta = (np.asarray(getattr(prof, f))[at_t_irr] for f in ("alpha", "alpha_grav", "beta"))
+    gamma, mu = (float(v) for v in phys.eos.gamma_mu(jnp.log(t_irr)))
+    assert cs == pytest.approx(math.sqrt(gamma * c.K_B * t_irr / (mu * c.M_H)), rel=1e-12)
+    assert cs * om / (math.pi * c.G * sig) == pytest.approx(phys.q_toomre, rel=1e-12)
+    assert np.all(np.asarray(prof.toomre_q)[at_t_irr] == phys.q_toomre)
+    nu = alpha * cs**2 / om
+    assert 3 * math.pi * nu * sig == pytest.approx(mdot, rel=1e-12)
+    assert np.all(alpha > av) and ag == pytest.approx(alpha - av, rel=1e-12)
+    assert beta == pytest.approx(4 / (9 * gamma * (gamma - 1) * ag), rel=1e-12)
+    for i in np.flatnonzero(at_t_irr):
+        theta = (jnp.log(prof.omega[i]), jnp.log(prof.mdot), prof.t_irr, prof.alpha_visc)
+        assert mdot > _mdot_visc_at_q(float(prof.omega[i]), t_irr, max(av, phys.alpha_floor), phys)  # F(T_irr) < 0
+        assert float(_ln_mdot_residual(jnp.log(t_irr * (1 + 1e-9)), theta, phys)) > 0
+    # continuous with the radii where the scan still finds the root just above T_irr
+    root = np.flatnonzero((status == STATUS_OK) & ~at_t_irr & (np.asarray(prof.temperature) < t_irr * (1 + 1e-6)))
+    for i in root:
+        assert float(prof.alpha[i]) == pytest.approx(float(alpha[0]), rel=1e-5)
 
 
 def _solve_at(phys, ln_omega, mdot, t_irr):
