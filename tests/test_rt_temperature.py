@@ -79,6 +79,41 @@ def test_mcrt_2d_equals_3d_on_axisymmetric_density(grid):
         rt.dust_temperature("semi-analytic", grid)
 
 
+def test_emission_from_temperature_inverts_temperature_from_emission():
+    """The hybrid averages energy, not T: T -> emis -> T must round-trip, in and below the table."""
+    from sgdisc.rt.opacity import emission_from_temperature, make_dust_tables, temperature_from_emission
+
+    tb = make_dust_tables(rio.read_dustkappa(REF / "dustkappa_silicate.inp"))
+    T = np.array([[0.0, 0.05, 0.5, 3.0, 17.3, 250.0, 1400.0]])
+    e = emission_from_temperature(tb, T)
+    assert e[0, 0] == 0.0 and np.all(np.diff(e[0]) > 0)
+    np.testing.assert_allclose(temperature_from_emission(tb, e), T, rtol=1e-10)
+
+
+def test_mcrt_3d_hybrid_averages_energy_over_phi(grid):
+    """mcrt-3d with diffusion (the pipeline's max): outside the filled cells each (r, theta) ring
+    holds one temperature whose emission, summed over the ring's mass, equals the ring's absorbed
+    energy (conservation, to round-off); ring_energy=False keeps the per-cell Monte Carlo."""
+    from sgdisc.rt.opacity import emission_from_temperature, make_dust_tables
+
+    silicate = rio.read_dustkappa(REF / "dustkappa_silicate.inp")
+    star = rt.Star(2 * const.R_SUN, 4000.0)
+    phi = 0.5 * (grid.phi_walls[1:] + grid.phi_walls[:-1])
+    rho = np.broadcast_to(1e-21 * (1 + 0.8 * np.cos(2 * phi)), grid.shape)[None].copy()  # non-axisymmetric, thin
+    cfg = rt.MCConfig(n_lanes=1024)
+    kw = dict(rho=rho, opacities=silicate, star=star, n_packets=10_000, seed=3, config=cfg, diffusion=True)
+    hyb = rt.dust_temperature("mcrt-3d", grid, **kw)
+    bare = rt.dust_temperature("mcrt-3d", grid, ring_energy=False, **kw)
+    assert hyb.diffusion.n_filled == 0 and bare.diffusion.n_filled == 0  # optically thin: nothing to fill
+    np.testing.assert_array_equal(bare.temperature, bare.mc.temperature)
+    T = np.asarray(hyb.temperature)
+    assert np.all(T[..., 1:] == T[..., :1])
+    e_ring = (emission_from_temperature(make_dust_tables(silicate), T)
+              * rho * grid.volumes * grid.hemisphere_factor).sum(-1)
+    np.testing.assert_allclose(e_ring, hyb.mc.e_abs.sum(-1), rtol=1e-9)
+    assert hyb.parts.shape == (4,) + T.shape and np.all(hyb.parts[..., 1:] == hyb.parts[..., :1])
+
+
 # --------------------------------------------------------------------------------------------
 # accretion heating, the stellar term of the semi-analytic model, the MC heat-source path
 # --------------------------------------------------------------------------------------------

@@ -203,6 +203,25 @@ def make_dust_tables(opacities, lam_um=None, scattering_mode: int = 1) -> DustTa
     )
 
 
+def emission_from_temperature(tables: DustTables, temperature):
+    """emis_s(T) = 4 pi sum kabs B(T) dnu per gram [erg/s/g] for T (n_s, ...) [K] (numpy): the exact
+    inverse of ``temperature_from_emission`` (the same log-log table and T^(4 + beta) extrapolation
+    below it); 0 where T <= 0."""
+    T = np.asarray(temperature, dtype=np.float64)
+    logt = np.asarray(tables.log_t)
+    em = np.asarray(tables.emis)
+    out = np.zeros_like(T)
+    for s in range(T.shape[0]):
+        ls = np.log(np.maximum(em[s], 1e-300))
+        pos = T[s] > 0
+        lt = np.log(np.where(pos, T[s], 1.0))
+        slope = (ls[1] - ls[0]) / (logt[1] - logt[0])
+        le = np.interp(lt, logt, ls)
+        le = np.where(lt < logt[0], ls[0] + (lt - logt[0]) * slope, le)
+        out[s] = np.where(pos, np.exp(le), 0.0)
+    return out
+
+
 def temperature_from_emission(tables: DustTables, emis_per_gram):
     """Invert emis_s(T) = 4 pi sum kabs B(T) dnu for T (n_s, ...) [K]; 0 where emis <= 0 (numpy)."""
     e = np.asarray(emis_per_gram, dtype=np.float64)

@@ -14,7 +14,13 @@ which never knows which model produced it.
   density, the result broadcast over phi (axisymmetric heating, Hall et al. 2016 style).
   Sources: the star, T_irr (isotropic field at the outer boundary) and, optionally, the disc's
   accretion heating (``accretion_heating=True``: ``sources.accretion_heat_source``).
-- ``mcrt-3d``: Monte Carlo on the full 3D density.
+- ``mcrt-3d``: Monte Carlo on the full 3D density. With ``diffusion=True`` (the pipeline's
+  choice) by default the hybrid of docs/rt.md "A 3D hybrid": the absorbed energy per gram is
+  averaged over phi in every (r, theta) ring (energy is linear in the packets, so the average is
+  unbiased where a 3D cell's T(E) is biased low by starvation), and the optically thick interior
+  (Rosseland tau > 3 from the pole and the inner edge, or a poorly sampled ring) is re-solved by
+  3D diffusion with the 3D, arm-following accretion heating (``ring_energy=False``: the bare
+  per-cell temperatures, filled only where poorly sampled).
 MC temperatures are numpy arrays with no derivative: an image built on them is differentiable
 with respect to density only (temperature held fixed, i.e. a stop-gradient).
 """
@@ -31,7 +37,7 @@ from ..disc import DiscProfile
 from ..grid import SphericalGrid
 from .diffusion import DiffusionInfo, diffusion_fill
 from .mcrt import MCConfig, MCResult, run_mcrt
-from .opacity import make_dust_tables
+from .opacity import emission_from_temperature, make_dust_tables, temperature_from_emission
 from ..structure import sech2
 from .sources import HEATING_MODES, Star, accretion_heat_source
 
@@ -217,7 +223,8 @@ def mc_heat_source(grid: SphericalGrid, profile: DiscProfile, rho_dust, rho_gas=
 def dust_temperature(model: str, grid: SphericalGrid, *, rho=None, opacities=None, star: Star | None = None,
                      profile: DiscProfile | None = None, t_irr: float = 0.0, n_packets: int = 1_000_000,
                      seed: int = 0, key=None, config: MCConfig = MCConfig(), accretion_heating=False,
-                     rho_gas=None, heat_source=None, diffusion: bool = False, **mc_kwargs) -> TemperatureResult:
+                     rho_gas=None, heat_source=None, diffusion: bool = False, tau_all: float | None = None,
+                     ring_energy: bool | None = None, **mc_kwargs) -> TemperatureResult:
     """Dust temperature for the ray tracer with one of ``TEMPERATURE_MODELS``.
 
     semi-analytic needs ``profile`` (and rho only for the number of species); with ``star`` it adds
@@ -230,7 +237,11 @@ def dust_temperature(model: str, grid: SphericalGrid, *, rho=None, opacities=Non
     "solver", the dissipation the disc solver balances). mcrt-2d sums the heating over phi.
     ``diffusion=True``: optically thick cells the Monte Carlo samples poorly are replaced by the
     radiative-diffusion solution (``sgdisc.rt.diffusion``; Min et al. 2009); off by default so that
-    the bare Monte Carlo can be compared with RADMC-3D, on in ``sgdisc.pipeline``.
+    the bare Monte Carlo can be compared with RADMC-3D, on in ``sgdisc.pipeline``. tau_all: with
+    diffusion, also fill every cell deeper than this Rosseland optical depth (from the pole and the
+    inner edge) whatever its statistics (None: ``diffusion.TAU_ALL``; the pipeline uses 3).
+    ring_energy (mcrt-3d with diffusion; None means True): the phi-averaged-energy hybrid above,
+    with the ring statistics (summed visits, mass-weighted error) choosing the poorly sampled cells.
     Extra keyword arguments go to ``run_mcrt``.
     """
     if model not in TEMPERATURE_MODELS:
@@ -262,12 +273,18 @@ def dust_temperature(model: str, grid: SphericalGrid, *, rho=None, opacities=Non
     if tables is None:
         tables = make_dust_tables(opacities, mc_kwargs.get("lam_um"), mc_kwargs.get("scattering_mode", 1))
     kw = dict(seed=seed, key=key, t_ext=float(t_irr), config=config, tables=tables, **mc_kwargs)
+    fill_kw = {} if tau_all is None else {"tau_all": float(tau_all)}
     if model == "mcrt-3d" or grid.shape[2] == 1:
         res = run_mcrt(grid, rho, opacities, star, n_packets, heat_source=heat_source, **kw)
         if not diffusion:
             return TemperatureResult(res.temperature, model, res, None, res.temperature_parts)
-        T, info = diffusion_fill(grid, rho, tables, res.temperature, res.t_error, heat_source, visits=res.visits)
-        return TemperatureResult(T, model, res, info, _fill_parts(grid, rho, tables, res, heat_source, info, T))
+        if model == "mcrt-3d" and grid.shape[2] > 1 and ring_energy is not False:
+            T0, terr, visits, parts0 = _ring_average(grid, rho, tables, res)
+        else:
+            T0, terr, visits, parts0 = res.temperature, res.t_error, res.visits, res.temperature_parts
+        T, info = diffusion_fill(grid, rho, tables, T0, terr, heat_source, visits=visits, **fill_kw)
+        return TemperatureResult(T, model, res, info, _fill_parts(grid, rho, tables, parts0, terr, heat_source,
+                                                                  info, T))
     # mcrt-2d: azimuthal mass-weighted average (volumes share the phi factor dphi)
     dphi = np.diff(grid.phi_walls)
     rho2 = np.sum(rho * dphi[None, None, None, :], axis=-1, keepdims=True) / dphi.sum()
@@ -278,18 +295,45 @@ def dust_temperature(model: str, grid: SphericalGrid, *, rho=None, opacities=Non
     res = run_mcrt(g2, rho2, opacities, star, n_packets, heat_source=hs2, **kw)
     T2, info, parts = res.temperature, None, res.temperature_parts
     if diffusion:
-        T2, info = diffusion_fill(g2, rho2, tables, res.temperature, res.t_error, hs2, visits=res.visits)
-        parts = _fill_parts(g2, rho2, tables, res, hs2, info, T2)
+        T2, info = diffusion_fill(g2, rho2, tables, res.temperature, res.t_error, hs2, visits=res.visits, **fill_kw)
+        parts = _fill_parts(g2, rho2, tables, res.temperature_parts, res.t_error, hs2, info, T2)
     T = np.broadcast_to(T2, rho.shape).copy()
     if parts is not None:
         parts = np.broadcast_to(parts, (parts.shape[0],) + rho.shape).copy()
     return TemperatureResult(T, model, res, info, parts)
 
 
-def _fill_parts(grid, rho, tables, res, heat_source, info, t_full):
+def _fill_parts(grid, rho, tables, parts, t_error, heat_source, info, t_full):
     """The part-run temperatures, each filled in on the full run's cells (so that their scatter
     measures the noise of the full run as filled; Picard started from the full run's answer), or None."""
-    if res.temperature_parts is None:
+    if parts is None:
         return None
-    return np.stack([diffusion_fill(grid, rho, tables, tp, res.t_error, heat_source, fill_mask=info.filled,
-                                    t_init=t_full)[0] for tp in res.temperature_parts])
+    return np.stack([diffusion_fill(grid, rho, tables, tp, t_error, heat_source, fill_mask=info.filled,
+                                    t_init=t_full)[0] for tp in parts])
+
+
+def _ring_mean_emission(tables, T, mass):
+    """T of the mass-weighted phi-mean of the emission per gram in each (r, theta) ring, broadcast
+    over phi: e_ring = sum_phi m e(T) / sum_phi m (energy, not T, is averaged: it is linear in the packets)."""
+    e = emission_from_temperature(tables, T) * mass
+    msum = mass.sum(-1, keepdims=True)
+    e_ring = np.where(msum > 0, e.sum(-1, keepdims=True) / np.where(msum > 0, msum, 1.0), 0.0)
+    return np.broadcast_to(temperature_from_emission(tables, e_ring), T.shape).copy()
+
+
+def _ring_average(grid, rho, tables, res):
+    """The hybrid's starting point: ring-averaged T of the run and of its parts, the ring's error
+    (mass-weighted cell errors added in quadrature: sqrt(sum m^2 dT^2) / sum m; a cell without
+    events counts with dT = T) and summed visits."""
+    mass = rho * grid.volumes[None]
+    T = _ring_mean_emission(tables, res.temperature, mass)
+    parts = None if res.temperature_parts is None else np.stack(
+        [_ring_mean_emission(tables, tp, mass) for tp in res.temperature_parts])
+    msum = mass.sum(-1, keepdims=True)
+    # a cell without packet events has no error estimate: count it as 100 % of its ring's T
+    dT = np.where(np.isfinite(res.t_error), res.t_error, T)
+    terr = np.sqrt(np.sum((mass * dT) ** 2, -1, keepdims=True))
+    terr = np.where(msum > 0, terr / np.where(msum > 0, msum, 1.0), np.inf)
+    terr = np.broadcast_to(terr, T.shape).copy()
+    visits = np.broadcast_to(np.asarray(res.visits).sum(-1, keepdims=True), grid.shape).copy()
+    return T, terr, visits, parts
