@@ -169,7 +169,7 @@ def test_fits_round_trip(tmp_path):
     assert h["BUNIT"] == "Jy/pixel" and h["CTYPE1"] == "RA---SIN" and h["CTYPE3"] == "FREQ"
     assert h["CTYPE4"] == "STOKES" and h["RESTFRQ"] == pytest.approx(220e9)
     w = WCS(h).celestial
-    ra, dec = w.wcs_pix2world([[32, 32], [33, 32]], 0).T  # (x=i, y=j), 0-based
+    ra, dec = w.wcs_pix2world([[31.5, 31.5], [32.5, 31.5]], 0).T  # (x=i, y=j), 0-based: the array centre
     assert ra[0] == pytest.approx(240.5) and dec[0] == pytest.approx(-24.0)
     assert ra[1] < ra[0]  # RA decreases with i: East is left
     # an RA-flipped copy reads back identically
@@ -179,6 +179,19 @@ def test_fits_round_trip(tmp_path):
     hd["CRPIX1"] = 64 + 1 - hd["CRPIX1"]
     fits.writeto(tmp_path / "flip.fits", data[..., ::-1], hd)
     assert np.array_equal(read_sky_model(tmp_path / "flip.fits").image, sky.image)
+    # a file with CRPIX = n//2 + 1 (CASA's image centre): the model's position is its array centre's
+    hd = fits.getheader(p)
+    hd["CRPIX1"], hd["CRPIX2"] = 33.0, 33.0
+    fits.writeto(tmp_path / "casa.fits", data, hd)
+    old = read_sky_model(tmp_path / "casa.fits")
+    ra_c, dec_c = WCS(hd).celestial.wcs_pix2world([[31.5, 31.5]], 0)[0]
+    assert np.array_equal(old.image, sky.image)
+    assert old.ra_deg == pytest.approx(ra_c, abs=1e-10) and old.dec_deg == pytest.approx(dec_c, abs=1e-10)
+    assert old.ra_deg > 240.5 and old.dec_deg < -24.0  # half a pixel east and south of CRVAL
+    hd["CRPIX1"] = 40.0
+    fits.writeto(tmp_path / "far.fits", data, hd)
+    with pytest.raises(ValueError, match="reference pixel"):
+        read_sky_model(tmp_path / "far.fits")
 
 
 def test_fits_observation_and_errors(tmp_path):
@@ -237,6 +250,74 @@ def test_sky_model_as_casa_reads_it(tmp_path):
     assert ref["increment"][1] == pytest.approx(h["CDELT2"] * rad, rel=1e-12)
     assert ref["increment"][2] == pytest.approx(h["CDELT3"], rel=1e-12)
     assert ref["referencevalue"][:2] == pytest.approx([h["CRVAL1"] * rad, h["CRVAL2"] * rad], rel=1e-12)
-    assert ref["referencepixel"][:2] == [h["CRPIX1"] - 1, h["CRPIX2"] - 1] == [32.0, 32.0]
+    # CASA's reference pixel is 0-based CRPIX - 1: 32 for the file it read (CRPIX = n//2 + 1 then);
+    # the reference position is now the array centre, CRPIX = (n + 1)/2 (sgdisc.observe.fits)
+    assert ref["referencepixel"][:2] == [32.0, 32.0] and [h["CRPIX1"], h["CRPIX2"]] == [32.5, 32.5]
     assert ref["restfrequency_hz"] == pytest.approx(h["RESTFRQ"])
     assert ref["flux_sum"] == pytest.approx(sky.flux_jy, rel=1e-7)  # CASA holds float32
+
+
+def _peak_position(img, frac=0.5):
+    """Sub-pixel peak (j, i) [0-based]: a 2D quadratic fitted by least squares to log(img) over the
+    pixels above ``frac`` of the maximum (exact for a Gaussian; the stationary point of a
+    point-symmetric image is its centre of symmetry, since the pixel set is symmetric too)."""
+    J, I = np.indices(img.shape)
+    m = img >= frac * img.max()
+    j, i, y = J[m].astype(float), I[m].astype(float), np.log(img[m])
+    A = np.stack([np.ones_like(j), j, i, j * j, j * i, i * i], axis=1)
+    c = np.linalg.lstsq(A, y, rcond=None)[0]
+    H = np.array([[2 * c[3], c[4]], [c[4], 2 * c[5]]])
+    return np.linalg.solve(H, -c[1:3])
+
+
+def _crval_pixel(path):
+    """0-based (j, i) of CRVAL, by astropy.wcs."""
+    h = fits.getheader(path)
+    x, y = WCS(h).celestial.world_to_pixel_values(h["CRVAL1"], h["CRVAL2"])
+    return np.array([float(y), float(x)])
+
+
+def test_fits_reference_position_is_the_source_centre_in_every_image(tmp_path):
+    """One pixel convention (sgdisc.observe.fits): a face-on disc with its star, from the thin-disc
+    images, lies at CRVAL in the sky model (disc and star centroids) and in the beam-mode and
+    uv-mode observed images (peak), to 0.05 pixel; and a delta at the phase centre (pixel n//2)
+    comes back at the same world position, OBSRA/OBSDEC, in both observed images. Before the
+    convention was fixed, CRPIX = n//2 + 1 put CRVAL half a pixel from the star on each axis."""
+    from sgdisc import rt, solve_disc, structure
+    from sgdisc.observe import SkyModel
+    from sgdisc.rt import thin
+
+    n, pix, f = 64, 0.02, 345.0
+    prof = solve_disc(1e-7, 40.0)
+    flat = structure.make_spiral_params(amplitude="fixed_beta", beta_fixed=1e300)
+    pg = thin.PixelGrid(n, pix, 2)
+    star = rt.paper_star()
+    with_star = np.asarray(thin.thin_disc_image(prof, flat, [f], pg, distance_pc=140.0, star=star))[0]
+    disc = np.asarray(thin.thin_disc_image(prof, flat, [f], pg, distance_pc=140.0, star=star,
+                                           star_in_image=False))[0]
+    J, I = np.indices((n, n))
+    sky = SkyModel(with_star, pix, f, ra_deg=240.5, dec_deg=-24.0)
+    write_sky_model(tmp_path / "sky.fits", sky)
+    ref = _crval_pixel(tmp_path / "sky.fits")
+    for part in (disc, with_star - disc):
+        centroid = np.array([(part * J).sum(), (part * I).sum()]) / part.sum()
+        assert np.max(np.abs(centroid - ref)) < 0.05, (centroid, ref)
+    delta = np.zeros((n, n))
+    delta[n // 2, n // 2] = 1e-3  # the phase centre
+    h = fits.getheader(tmp_path / "sky.fits")
+    phase_world = WCS(h).celestial.wcs_pix2world([[n // 2, n // 2]], 0)[0]
+    for mode in ("beam", "uv"):
+        scene = Scene(freq_ghz=f, array="C40-4", time_s=600.0, mode=mode)
+        obs = observe(sky, scene, jax.random.PRNGKey(0), add_noise=False)
+        write_observation(tmp_path / f"obs_{mode}.fits", obs)
+        peak = _peak_position(obs.image)
+        assert np.max(np.abs(peak - _crval_pixel(tmp_path / f"obs_{mode}.fits"))) < 0.05, (mode, peak)
+        pt = observe(SkyModel(delta, pix, f, ra_deg=240.5, dec_deg=-24.0), scene, jax.random.PRNGKey(0),
+                     add_noise=False)
+        write_observation(tmp_path / "pt.fits", pt)
+        hp = fits.getheader(tmp_path / "pt.fits")
+        world = WCS(hp).celestial.wcs_pix2world([_peak_position(pt.image)[::-1]], 0)[0]
+        tol = 0.05 * pix / 3600.0
+        cosd = np.cos(np.radians(-24.0))
+        assert abs((world[0] - phase_world[0]) * cosd) < tol and abs(world[1] - phase_world[1]) < tol
+        assert abs((hp["OBSRA"] - world[0]) * cosd) < tol and abs(hp["OBSDEC"] - world[1]) < tol

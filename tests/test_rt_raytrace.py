@@ -112,7 +112,8 @@ def test_gradients(thin_model, silicate):
 
 
 def test_star_and_header(silicate):
-    """An empty grid shows the star only: F = pi R*^2 B(T*) / d^2 in the central pixel."""
+    """An empty grid shows the star only: F = pi R*^2 B(T*) / d^2 at the image centre, where the
+    header's reference pixel is: (n-1)/2 (0-based), shared by the 4 central pixels for even n."""
     g = SphericalGrid(np.geomspace(1 * const.AU, 10 * const.AU, 5), np.linspace(0, np.pi / 2, 3),
                       np.array([0, 2 * np.pi]), mirror=True)
     z = np.zeros((1,) + g.shape)
@@ -120,9 +121,14 @@ def test_star_and_header(silicate):
     img = np.asarray(render_image(cam, z, z + 10.0, silicate, freq_ghz=[345.0], star=STAR))[0]
     f = np.pi * (STAR.rstar_cm / (100 * const.PC)) ** 2 * planck_nu(345e9, 4000.0) / const.JY
     assert img.sum() == pytest.approx(f, rel=1e-12)
-    assert img[8, 8] == pytest.approx(f, rel=1e-12)
+    np.testing.assert_allclose(img[7:9, 7:9], f / 4, rtol=1e-12)
     h = image_header(cam, [345.0])
     assert h["CDELT1"] == pytest.approx(-0.1 / 3600) and h["CRPIX1"] == 8.5 and h["BUNIT"] == "Jy/pixel"
+    J, I = np.indices(img.shape)
+    assert [(img * J).sum() / f + 1, (img * I).sum() / f + 1] == pytest.approx([h["CRPIX2"], h["CRPIX1"]], abs=1e-9)
+    cam15 = make_camera(g, 15, 0.1, 100.0, incl_deg=45.0)  # odd n: one central pixel
+    img15 = np.asarray(render_image(cam15, z, z + 10.0, silicate, freq_ghz=[345.0], star=STAR))[0]
+    assert img15[7, 7] == pytest.approx(f, rel=1e-12) and image_header(cam15, [345.0])["CRPIX1"] == 8.0
     with pytest.raises(ValueError, match="pixel_arcsec"):
         make_camera(g, 16, -1.0, 100.0)
     with pytest.raises(ValueError, match="freq_ghz"):

@@ -1,16 +1,25 @@
 """FITS input/output for sky models (Jy/pixel, CASA simobserve-ready) and observed images (Jy/beam).
 
 Both are 4D images, numpy shape (1, 1, ny, nx), axes RA---SIN, DEC--SIN, FREQ, STOKES
-(FITS order), with CDELT1 = -pixel (RA increases to the left), CDELT2 = +pixel, the phase
-centre at CRPIX = n//2 + 1 on both sky axes, CRVAL3 = RESTFRQ = the frequency [Hz],
-CDELT3 = the bandwidth [Hz], CRVAL4 = 1 (Stokes I), RADESYS = FK5, EQUINOX = 2000.
-Observed images carry BMAJ, BMIN [deg] and BPA [deg E of N].
+(FITS order), with CDELT1 = -pixel (RA increases to the left), CDELT2 = +pixel, CRVAL3 = RESTFRQ
+= the frequency [Hz], CDELT3 = the bandwidth [Hz], CRVAL4 = 1 (Stokes I), RADESYS = FK5,
+EQUINOX = 2000. Observed images carry BMAJ, BMIN [deg] and BPA [deg E of N].
+
+Pixel convention (one for every sgdisc image): the source centre (disc centre and star) lies at
+the geometric centre of the n x n array, 0-based pixel ((n-1)/2, (n-1)/2) -- a pixel corner for
+even n -- as the ray tracer, the thin-disc images, ``sgdisc.detect`` and ``sgdisc.fit`` put it.
+CRVAL1/2 (the SkyModel's ra_deg, dec_deg) is that position, so the 1-based reference pixel is
+CRPIX1 = CRPIX2 = (n + 1)/2 for sky models (n), beam-mode images (n) and uv-mode images (2n),
+the observation carrying model pixel i to output pixel i + (N - n)/2. The observation's phase
+centre (uv phase reference, primary-beam centre) is pixel n//2 of the model (N//2 of the output),
+half a pixel west and north of the source for even n; observed images record it as OBSRA/OBSDEC.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from astropy.io import fits
+from astropy.wcs import WCS
 
 from .scene import SkyModel
 
@@ -19,7 +28,8 @@ __all__ = ["sky_header", "write_sky_model", "read_sky_model", "write_observation
 
 def sky_header(npix, pixel_arcsec, freq_ghz, ra_deg=0.0, dec_deg=-24.0, bandwidth_ghz=7.5,
                bunit="Jy/pixel") -> fits.Header:
-    """Header with a full celestial + spectral + Stokes WCS (valid for CASA's importfits)."""
+    """Header with a full celestial + spectral + Stokes WCS (valid for CASA's importfits); the
+    reference position (ra_deg, dec_deg) is the array centre, CRPIX = (npix + 1)/2."""
     h = fits.Header()
     h["SIMPLE"] = True
     h["BITPIX"] = -64
@@ -31,9 +41,9 @@ def sky_header(npix, pixel_arcsec, freq_ghz, ra_deg=0.0, dec_deg=-24.0, bandwidt
     h["BUNIT"] = (bunit, "brightness unit")
     h["BTYPE"] = "Intensity"
     h["CTYPE1"], h["CRVAL1"], h["CDELT1"], h["CRPIX1"], h["CUNIT1"] = (
-        "RA---SIN", float(ra_deg), -pixel_arcsec / 3600.0, float(npix // 2 + 1), "deg")
+        "RA---SIN", float(ra_deg), -pixel_arcsec / 3600.0, (npix + 1) / 2.0, "deg")
     h["CTYPE2"], h["CRVAL2"], h["CDELT2"], h["CRPIX2"], h["CUNIT2"] = (
-        "DEC--SIN", float(dec_deg), pixel_arcsec / 3600.0, float(npix // 2 + 1), "deg")
+        "DEC--SIN", float(dec_deg), pixel_arcsec / 3600.0, (npix + 1) / 2.0, "deg")
     h["CTYPE3"], h["CRVAL3"], h["CDELT3"], h["CRPIX3"], h["CUNIT3"] = (
         "FREQ", freq_ghz * 1e9, bandwidth_ghz * 1e9, 1.0, "Hz")
     h["CTYPE4"], h["CRVAL4"], h["CDELT4"], h["CRPIX4"], h["CUNIT4"] = ("STOKES", 1.0, 1.0, 1.0, "")
@@ -69,6 +79,10 @@ def write_observation(path, obs, overwrite=True, bandwidth_ghz=None):
     h["PWV"] = (obs.scene.pwv_mm, "precipitable water vapour [mm]")
     h["EXPOSURE"] = (obs.scene.time_s, "on-source time [s]")
     h["WEIGHTNG"] = (str(obs.scene.weighting), "imaging weights")
+    n = img.shape[0]  # the phase centre, pixel n//2 (0-based), in world coordinates
+    pra, pdec = WCS(h).celestial.wcs_pix2world([[n // 2, n // 2]], 0)[0]
+    h["OBSRA"] = (float(pra), "phase centre RA [deg] (pixel n//2)")
+    h["OBSDEC"] = (float(pdec), "phase centre Dec [deg] (pixel n//2)")
     fits.PrimaryHDU(img[None, None], header=h).writeto(path, overwrite=overwrite)
 
 
@@ -96,7 +110,9 @@ def read_sky_model(path, freq_ghz=None) -> SkyModel:
     """Read a sky model FITS (BUNIT Jy/pixel, or Jy/arcsec2 / Jy/sr converted to Jy/pixel).
 
     The pixel scale comes from CDELT (or CD) of the RA/Dec axes, which must be square; the
-    frequency from the FREQ axis, else RESTFRQ, else ``freq_ghz``."""
+    frequency from the FREQ axis, else RESTFRQ, else ``freq_ghz``; (ra_deg, dec_deg) are the
+    world coordinates of the array centre (CRVAL when CRPIX = (n + 1)/2; CRPIX may lie up to a
+    pixel from it, e.g. n//2 + 1)."""
     data, h = read_image(path)
     if data.shape[0] != data.shape[1]:
         raise ValueError(f"{path}: the image must be square, got {data.shape}")
@@ -111,7 +127,11 @@ def read_sky_model(path, freq_ghz=None) -> SkyModel:
     if abs(px1 - px2) > 1e-6 * px1:
         raise ValueError(f"{path}: non-square pixels ({px1:g}\" x {px2:g}\") are not supported")
     n = data.shape[0]
-    crpix = [float(h.get(f"CRPIX{ka}", n // 2 + 1)), float(h.get(f"CRPIX{kd}", n // 2 + 1))]
+    c = (n + 1) / 2.0  # the array centre, 1-based
+    crpix = [float(h.get(f"CRPIX{ka}", c)), float(h.get(f"CRPIX{kd}", c))]
+    if abs(crpix[0] - c) > 1.0 + 1e-9 or abs(crpix[1] - c) > 1.0 + 1e-9:
+        raise ValueError(f"{path}: the reference pixel must be within a pixel of the image centre "
+                         f"(CRPIX = {c:g}), got ({crpix[0]:g}, {crpix[1]:g})")
     if float(cd1) > 0:  # RA must increase to the left
         data, crpix[0] = data[:, ::-1], n + 1 - crpix[0]
     if float(cd2) < 0:
@@ -136,6 +156,11 @@ def read_sky_model(path, freq_ghz=None) -> SkyModel:
         raise ValueError(f"{path}: BUNIT {h.get('BUNIT')!r} is not a sky-model unit (Jy/pixel)")
     ra = float(h.get(f"CRVAL{ka}", 0.0))
     dec = float(h.get(f"CRVAL{kd}", -24.0))
-    if abs(crpix[0] - (n // 2 + 1)) > 1e-6 or abs(crpix[1] - (n // 2 + 1)) > 1e-6:
-        raise ValueError(f"{path}: the reference pixel must be the image centre (CRPIX = {n // 2 + 1})")
+    if abs(crpix[0] - c) > 1e-6 or abs(crpix[1] - c) > 1e-6:
+        # e.g. CRPIX = n//2 + 1 (CASA's and sgdisc's earlier convention): the SkyModel's position
+        # is the world coordinate of the array centre, 0-based ((n-1)/2, (n-1)/2)
+        hc = h.copy()
+        hc[f"CRVAL{ka}"], hc[f"CRVAL{kd}"] = ra, dec
+        w = WCS(hc).celestial
+        ra, dec = (float(x) for x in w.wcs_pix2world([[(n - 1) / 2.0, (n - 1) / 2.0]], 0)[0])
     return SkyModel(np.ascontiguousarray(data), px1, f, ra_deg=ra, dec_deg=dec)

@@ -120,7 +120,8 @@ class Scene:
 class SkyModel:
     """A sky image in Jy/pixel: ``image[j, i]`` = [Dec, RA] (RA increasing to the left, as in
     FITS with CDELT1 < 0), square pixels of ``pixel_arcsec``, at ``freq_ghz``; the phase
-    centre (ra_deg, dec_deg) is pixel (n//2, n//2)."""
+    position (ra_deg, dec_deg) is the array's centre, 0-based pixel ((n-1)/2, (n-1)/2), where the
+    source sits (FITS CRPIX = (n+1)/2; the observation's phase centre is pixel n//2)."""
 
     image: np.ndarray
     pixel_arcsec: float

@@ -9,7 +9,9 @@ grid twice the model's size, as CASA's tclean run with 1024^2 for a 512^2 model)
 restoring beam -> Hogbom CLEAN in a circular mask -> restored image.
 
 The scene's declination defines the observation (uv tracks, elevations and the output WCS);
-the sky model's RA is kept.
+the sky model's RA is kept. Pixel positions are kept: model pixel i is output pixel i (beam
+mode) or i + n/2 (uv mode, 2n grid), so the source centre stays at the array centre, FITS
+CRPIX = (N + 1)/2; the phase centre is pixel N//2 (see ``sgdisc.observe.fits``).
 """
 
 from __future__ import annotations

@@ -4,7 +4,10 @@ Conventions (docs/observe.md):
 
 - image arrays are ``[j, i]`` = ``[Dec, RA]`` with FITS axis 1 (RA) along ``i``;
   l (towards East) = -(i - n//2) * pixel, m (towards North) = (j - n//2) * pixel; the phase
-  centre is pixel ``(n//2, n//2)`` (FITS CRPIX = n//2 + 1).
+  centre is pixel ``(n//2, n//2)`` (the FFT convention). The source centre of sgdisc's images
+  is the array centre ``((n-1)/2, (n-1)/2)``, FITS CRPIX = (n + 1)/2 (``sgdisc.observe.fits``):
+  half a pixel east and south of the phase centre for even n. Imaging on a grid N = 2n keeps
+  pixel positions (model i -> i + n/2), so the source lands at (N-1)/2, again at CRPIX.
 - visibility V(u, v) = sum_pixels I(l, m) exp(-2 pi i (u l + v m)) (Bracewell / TMS sign);
   u, v in wavelengths, baselines b = x_ant2 - x_ant1 as in a CASA MeasurementSet.
 - uvw from a local ENU baseline (TMS 2017 eqs. 4.1-4.3) at latitude phi, hour angle H,

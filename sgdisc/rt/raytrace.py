@@ -58,7 +58,8 @@ class Camera:
     seg_len: np.ndarray  # (n_rays, n_seg) [cm]
     star_cell: np.ndarray  # (n_seg,) segments from the star to the observer
     star_len: np.ndarray
-    star_pixel: int
+    star_pixel: np.ndarray  # (4,) flat indices of the pixels around the image centre
+    star_weight: np.ndarray  # (4,) bilinear shares of the star's flux (1/4 each for even n)
     n_overflow: int  # rays that needed more than n_seg segments (should be 0)
 
     @property
@@ -206,12 +207,19 @@ def make_camera(grid: SphericalGrid, npix: int | tuple[int, int], pixel_arcsec: 
     # star: from just outside the origin towards the observer
     xs = (0.5 * grid.r_walls[0] * n)[None, :]
     sc, sl, _ = _trace_segments(g, jnp.asarray(xs), nj[None, :], n_seg)
-    star_pix_x = int(np.floor(nx / 2.0)) if nx % 2 == 0 else (nx - 1) // 2
-    star_pix_y = int(np.floor(ny / 2.0)) if ny % 2 == 0 else (ny - 1) // 2
+    # the star sits where the rays put the origin, 0-based ((nx-1)/2, (ny-1)/2) (a pixel corner for
+    # even n, FITS CRPIX = (n+1)/2): its flux is shared bilinearly between the nearest pixels
+    sx, sy = (nx - 1) / 2.0, (ny - 1) / 2.0
+    x0, y0 = int(np.floor(sx)), int(np.floor(sy))
+    fx, fy = sx - x0, sy - y0
+    star_pix, star_w = [], []
+    for ddx, ddy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+        star_pix.append(min(y0 + ddy, ny - 1) * nx + min(x0 + ddx, nx - 1))
+        star_w.append(wgt)
     return Camera(nx=nx, ny=ny, pixel_cm=pix, distance_cm=d, incl_deg=incl_deg, pa_deg=pa_deg,
                   ray_pixel=P.astype(np.int64), ray_weight=W, seg_cell=cells.astype(np.int32), seg_len=lens,
-                  star_cell=np.asarray(sc[0]), star_len=np.asarray(sl[0]), star_pixel=star_pix_y * nx + star_pix_x,
-                  n_overflow=over)
+                  star_cell=np.asarray(sc[0]), star_len=np.asarray(sl[0]), star_pixel=np.asarray(star_pix, np.int64),
+                  star_weight=np.asarray(star_w), n_overflow=over)
 
 
 @jax.jit
@@ -245,8 +253,9 @@ def render_image(camera: Camera, rho, temperature, opacities, freq_ghz=None, *, 
 
     rho, temperature: (n_species, n_r, n_theta, n_phi) [g cm^-3, K] (jnp or numpy;
     differentiable); opacities: dict or list of dicts (lam_um, kabs, ksca, g) [cm^2/g];
-    freq_ghz or lam_um: the image frequencies; star: added as a point source in the central
-    pixel, attenuated by exp(-tau) along its line of sight.
+    freq_ghz or lam_um: the image frequencies; star: added as a point source at the image
+    centre ((n-1)/2, shared between the four central pixels for even n), attenuated by exp(-tau)
+    along its line of sight.
     """
     if (freq_ghz is None) == (lam_um is None):
         raise ValueError("give exactly one of freq_ghz or lam_um")
@@ -289,7 +298,7 @@ def render_image(camera: Camera, rho, temperature, opacities, freq_ghz=None, *, 
     if star is not None:
         tau_s = jnp.sum(alpha[:, camera.star_cell] * camera.star_len[None, :], axis=1)
         f_star = np.pi * (star.rstar_cm / camera.distance_cm) ** 2 * planck_nu(nu, star.teff_k) / const.JY
-        img = img.at[:, camera.star_pixel].add(f_star * jnp.exp(-tau_s))
+        img = img.at[:, camera.star_pixel].add((f_star * jnp.exp(-tau_s))[:, None] * camera.star_weight[None, :])
     return img.reshape(n_f, camera.ny, camera.nx)
 
 
