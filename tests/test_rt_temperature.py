@@ -114,6 +114,31 @@ def test_mcrt_3d_hybrid_averages_energy_over_phi(grid):
     assert hyb.parts.shape == (4,) + T.shape and np.all(hyb.parts[..., 1:] == hyb.parts[..., :1])
 
 
+def test_mcrt_3d_hybrid_equals_2d_on_an_axisymmetric_thick_disc(grid):
+    """On an axisymmetric density the hybrid's ring-averaged energy is the 2D run's estimator with
+    the packets binned in phi, so the two agree within MC noise, thick interior and fill-in included
+    (Fig. 6.8a disc without its spiral, star + accretion heating, tau_all = 3). Noise: the part-run
+    scatter (3 degrees of freedom, Student-t: median |t| = 0.77); bound 1.5, and median |dT|/T < 3 %."""
+    import dataclasses
+
+    prof = sgdisc.solve_disc(2.8e-7, 100.0, n_radii=64)
+    axi = dataclasses.replace(structure.make_spiral_params(m=2), amplitude="fixed_beta", beta_fixed=float("inf"))
+    m = structure.build_disc_model(prof, grid, spiral=axi, dust=_dust.make_dust_params(n_dust=1))
+    rho = np.asarray(m.rho_dust)
+    assert np.all(rho[..., 1:] == rho[..., :1])
+    kw = dict(rho=rho, opacities=rio.read_dustkappa(REF / "dustkappa_silicate.inp"), star=rt.paper_star(),
+              profile=prof, rho_gas=m.rho_gas, accretion_heating=True, n_packets=20_000,
+              config=rt.MCConfig(n_lanes=1024), diffusion=True, tau_all=3.0)
+    t2 = rt.dust_temperature("mcrt-2d", grid, seed=1, **kw)
+    t3 = rt.dust_temperature("mcrt-3d", grid, seed=2, **kw)
+    assert t3.diffusion.n_filled > 0
+    np.testing.assert_array_equal(t3.diffusion.filled, np.broadcast_to(t2.diffusion.filled, grid.shape))
+    T2, T3 = t2.temperature[0, ..., 0], t3.temperature[0, ..., 0]
+    err = np.hypot(t2.parts[:, 0, ..., 0].std(0, ddof=1), t3.parts[:, 0, ..., 0].std(0, ddof=1)) / 2
+    assert np.median(np.abs(T3 - T2) / np.maximum(err, 1e-3)) < 1.5
+    assert np.median(np.abs(T3 / T2 - 1)) < 0.03
+
+
 # --------------------------------------------------------------------------------------------
 # accretion heating, the stellar term of the semi-analytic model, the MC heat-source path
 # --------------------------------------------------------------------------------------------
