@@ -20,7 +20,9 @@ Four measures, computed per observation:
    disc's radii where it holds.
 3. **Calibration** of 2 against 1 over noise realisations: p(detected | S/N_spiral), a logistic
    curve in ln S/N fitted to Monte Carlo fractions, stored as a small table
-   (``sgdisc/data/detect/calibration.json``, made by ``experiments/detect_calibration.py``).
+   (``sgdisc/data/detect/calibration.json``, made by ``experiments/detect_calibration.py``), one
+   per observation mode: beam mode (that file) and uv mode, sampled visibilities imaged and
+   CLEANed (``calibration_uv.json``, ``--mode uv``).
 4. **Axisymmetric detection**: peak / sigma of the noise-free observed image, and the flux.
 
 Image conventions are those of :mod:`sgdisc.observe`: ``image[j, i]`` = [Dec, RA], l (East) =
@@ -44,10 +46,11 @@ __all__ = [
     "DiscGeometry", "disc_geometry", "azimuthal_average", "nonaxisymmetric", "beam_noise_power",
     "white_noise_power", "matched_filter_snr", "spiral_signal", "ContrastRings", "contrast_rings",
     "arm_contrast", "spiral_check", "Calibration", "fit_calibration", "load_calibration",
-    "detection_probability", "axisymmetric_detection", "embed_centred", "CALIBRATION_FILE",
+    "detection_probability", "axisymmetric_detection", "embed_centred", "CALIBRATION_FILE", "CALIBRATION_FILES",
 ]
 
 CALIBRATION_FILE = pathlib.Path(__file__).resolve().parent / "data" / "detect" / "calibration.json"
+CALIBRATION_FILES = {"beam": CALIBRATION_FILE, "uv": CALIBRATION_FILE.with_name("calibration_uv.json")}
 FWHM_TO_SIGMA = 1.0 / np.sqrt(8.0 * np.log(2.0))
 
 
@@ -300,14 +303,38 @@ class Calibration:
     snr: tuple
     p: tuple
     source: str = ""
+    bands: tuple = ()  # ((freq_ghz, Calibration), ...): per-band fits where the bands' transitions differ
 
-    def probability(self, snr):
-        """Interpolated in ln S/N from the table (0 below, 1 above its range)."""
-        s = np.log(np.maximum(np.asarray(snr, dtype=np.float64), 1e-300))
-        return np.interp(s, np.log(np.asarray(self.snr)), np.asarray(self.p), left=0.0, right=1.0)
+    def probability(self, snr, freq_ghz=None):
+        """Interpolated in ln S/N from the table (0 below, 1 above its range). With ``freq_ghz``
+        (scalar or broadcasting with snr) and per-band tables stored, the table of the nearest
+        calibrated band in ln(frequency) is used; without, the pooled one."""
+        if freq_ghz is None or not self.bands:
+            s = np.log(np.maximum(np.asarray(snr, dtype=np.float64), 1e-300))
+            return np.interp(s, np.log(np.asarray(self.snr)), np.asarray(self.p), left=0.0, right=1.0)
+        f = np.asarray(freq_ghz, dtype=np.float64)
+        if not np.all(np.isfinite(f) & (f > 0)):
+            raise ValueError("freq_ghz must be finite and > 0")
+        fb = np.array([b[0] for b in self.bands], dtype=np.float64)
+        k = np.argmin(np.abs(np.log(f)[..., None] - np.log(fb)), axis=-1)
+        ps = [b[1].probability(snr) for b in self.bands]
+        k, *ps = np.broadcast_arrays(k, *ps)
+        return np.choose(k, ps)
+
+    def band_for(self, freq_ghz) -> float | None:
+        """The calibrated band [GHz] whose table ``probability(snr, freq_ghz)`` uses (None: pooled)."""
+        if not self.bands:
+            return None
+        fb = np.array([b[0] for b in self.bands], dtype=np.float64)
+        return float(fb[int(np.argmin(np.abs(np.log(float(freq_ghz)) - np.log(fb))))])
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        d.pop("bands")
+        if self.bands:
+            d["per_band"] = {f"{f:g}": {k: v for k, v in dataclasses.asdict(c).items() if k not in ("bands", "source")}
+                             for f, c in self.bands}
+        return d
 
 
 def _logistic(x, x0, w):
@@ -338,22 +365,42 @@ def fit_calibration(snr, detected_fraction, n_trials, source: str = "") -> Calib
                        source=source)
 
 
-def load_calibration(path=None) -> Calibration | None:
-    """The stored calibration (None if the file does not exist yet)."""
-    path = pathlib.Path(path) if path is not None else CALIBRATION_FILE
-    if not path.exists():
-        return None
+def _read_calibration(path: pathlib.Path) -> Calibration:
     d = json.loads(path.read_text())
+    bands = tuple(sorted((float(f), Calibration(snr50=b["snr50"], width=b["width"], snr=tuple(b["snr"]), p=tuple(b["p"])))
+                         for f, b in d.get("per_band", {}).items()))
     return Calibration(snr50=d["snr50"], width=d["width"], snr=tuple(d["snr"]), p=tuple(d["p"]),
-                       source=d.get("source", ""))
+                       source=d.get("source", ""), bands=bands)
 
 
-def detection_probability(snr, calibration: Calibration | None = None):
-    """p(detected) for S/N_spiral from the stored calibration table."""
-    cal = calibration if calibration is not None else load_calibration()
+def load_calibration(path=None, mode: str = "beam") -> Calibration | None:
+    """The stored calibration of observation ``mode`` ("beam": sky x beam + correlated noise;
+    "uv": uv sampling, imaging and CLEAN, as :func:`sgdisc.observe.observe` makes them), or the
+    file at ``path``; None if the file does not exist yet. ``mode="uv"`` falls back to the beam
+    calibration, with ``source`` saying so, while there is no uv file."""
+    if mode not in CALIBRATION_FILES:
+        raise ValueError(f"mode must be one of {list(CALIBRATION_FILES)}, got {mode!r}")
+    if path is not None:
+        path = pathlib.Path(path)
+        return _read_calibration(path) if path.exists() else None
+    path = CALIBRATION_FILES[mode]
+    if path.exists():
+        return _read_calibration(path)
+    if mode == "uv" and CALIBRATION_FILES["beam"].exists():
+        cal = _read_calibration(CALIBRATION_FILES["beam"])
+        return dataclasses.replace(cal, source=(
+            "beam-mode calibration used for a uv-mode observation (no uv calibration stored; run "
+            "experiments/detect_calibration.py --mode uv): " + cal.source))
+    return None
+
+
+def detection_probability(snr, calibration: Calibration | None = None, mode: str = "beam", freq_ghz=None):
+    """p(detected) for S/N_spiral from the stored calibration table of observation ``mode``
+    (ignored when ``calibration`` is given), of the nearest calibrated band when ``freq_ghz`` is given."""
+    cal = calibration if calibration is not None else load_calibration(mode=mode)
     if cal is None:
         raise ValueError("calibration: no calibration table; run experiments/detect_calibration.py")
-    return cal.probability(snr)
+    return cal.probability(snr, freq_ghz)
 
 
 # -------------------------------------------------------------------------- axisymmetric

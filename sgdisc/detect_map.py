@@ -391,9 +391,10 @@ def detect_batch(scene: MapScene, mdot_msun_yr, r_out_au, t_irr_k=0.0, *, mstar_
     out = run(_consts(scene), jnp.asarray(scene.pb), jnp.asarray(scene.noise_power), garr, items,
               batch_size=batch_size, images=bool(arm_check))
     out = {k: np.asarray(v) for k, v in out.items()}
-    cal = calibration if calibration is not None else detect.load_calibration()
+    # the beam observer's calibration (obs_scene.mode is "beam" for every MapScene)
+    cal = calibration if calibration is not None else detect.load_calibration(mode=scene.obs_scene.mode)
     res = {k: out[k] for k in ("snr_spiral", "peak_snr", "flux_model_jy", "flux_recovered_jy")}
-    res["p_detect_spiral"] = (np.asarray(cal.probability(res["snr_spiral"])) if cal is not None
+    res["p_detect_spiral"] = (np.asarray(cal.probability(res["snr_spiral"], scene.freq_ghz)) if cal is not None
                               else np.full(B, np.nan))
     res["rms_jy_beam"] = np.full(B, scene.rms_jy_beam)
     res["arm_detected"] = np.zeros(B, bool)

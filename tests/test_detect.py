@@ -1,6 +1,8 @@
 """Detectability measures (sgdisc.detect): matched filter against analytic S/N, azimuthal average,
 the arm-interarm check, the calibration fit."""
 
+import dataclasses
+import json
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -159,6 +161,69 @@ def test_stored_calibration_table_is_monotone():
     p = np.asarray(cal.p)
     assert np.all(np.diff(p) >= 0) and np.all(np.diff(cal.snr) > 0)
     assert 0.0 <= p.min() and p.max() <= 1.0
+
+
+def test_uv_calibration_is_its_own_table():
+    # the uv-mode table (experiments/detect_calibration.py --mode uv): stored, monotone, p from 0 to 1,
+    # consistent with its logistic parameters, and made in uv mode (not the beam fallback)
+    assert detect.CALIBRATION_FILES["uv"].exists(), "run experiments/detect_calibration.py --mode uv"
+    cal = detect.load_calibration(mode="uv")
+    p, snr = np.asarray(cal.p), np.asarray(cal.snr)
+    assert np.all(np.diff(p) >= 0) and np.all(np.diff(snr) > 0)
+    assert p[0] == 0.0 and p[-1] == 1.0
+    assert cal.probability(cal.snr50) == pytest.approx(0.5, abs=1e-3)
+    assert "uv mode" in cal.source and "beam-mode calibration used" not in cal.source
+    assert detect.load_calibration().source != cal.source  # mode="beam" (default) reads the other file
+    s = np.array([0.5, 1.0, 2.0]) * cal.snr50
+    assert np.array_equal(detect.detection_probability(s, mode="uv"), cal.probability(s))
+
+
+def test_uv_calibration_falls_back_to_beam_with_a_note(monkeypatch, tmp_path):
+    beam = detect.load_calibration(mode="beam")
+    if beam is None:
+        pytest.skip("no stored beam calibration")
+    monkeypatch.setitem(detect.CALIBRATION_FILES, "uv", tmp_path / "absent.json")
+    cal = detect.load_calibration(mode="uv")
+    assert (cal.snr50, cal.p) == (beam.snr50, beam.p)
+    assert cal.source.startswith("beam-mode calibration used for a uv-mode observation")
+
+
+def test_calibration_rejects_unknown_mode():
+    with pytest.raises(ValueError, match="mode"):
+        detect.load_calibration(mode="interferometer")
+    with pytest.raises(ValueError, match="mode"):
+        detect.detection_probability(10.0, mode="auto")
+
+
+def test_per_band_calibration_uses_the_nearest_band(tmp_path):
+    """Two bands whose transitions differ (as 220 vs 680 GHz do in uv mode): probability(snr, f)
+    reads the table of the nearest band in ln f, broadcasts over arrays, survives a JSON round trip,
+    and without a frequency gives the pooled table."""
+    lo = detect.fit_calibration([10, 20, 40], [0.0, 0.5, 1.0], 100)
+    hi = detect.fit_calibration([25, 50, 100], [0.0, 0.5, 1.0], 100)
+    pooled = detect.fit_calibration([10, 20, 40, 25, 50, 100], [0.0, 0.5, 1.0, 0.0, 0.5, 1.0], 100, source="t")
+    cal = dataclasses.replace(pooled, bands=((220.0, lo), (680.0, hi)))
+    assert cal.probability(20.0, 230.0) == pytest.approx(0.5, abs=0.01)
+    assert cal.probability(50.0, 600.0) == pytest.approx(0.5, abs=0.01)
+    assert cal.probability(20.0, 600.0) < 0.01 and cal.probability(50.0, 230.0) > 0.99
+    assert cal.band_for(386.0) == 220.0 and cal.band_for(387.0) == 680.0  # sqrt(220 x 680) = 386.8
+    p = cal.probability(np.array([20.0, 50.0]), np.array([220.0, 680.0]))
+    np.testing.assert_allclose(p, [0.5, 0.5], atol=0.01)
+    assert cal.probability(30.0) == pooled.probability(30.0)
+    with pytest.raises(ValueError, match="freq_ghz"):
+        cal.probability(20.0, -1.0)
+    path = tmp_path / "cal.json"
+    path.write_text(json.dumps(cal.to_json()))
+    back = detect.load_calibration(path)
+    assert [b[0] for b in back.bands] == [220.0, 680.0]
+    assert back.probability(20.0, 220.0) == cal.probability(20.0, 220.0)
+
+
+def test_stored_uv_calibration_has_both_paper_bands():
+    cal = detect.load_calibration(mode="uv")
+    assert [b[0] for b in cal.bands] == [220.0, 680.0]
+    for _, b in cal.bands:
+        assert np.all(np.diff(b.p) >= 0) and b.p[0] == 0.0 and b.p[-1] == 1.0
 
 
 def test_axisymmetric_detection_flux():
