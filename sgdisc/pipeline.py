@@ -55,6 +55,8 @@ FIDELITIES = ("auto", "max")
 TEMPERATURES = ("semi-analytic", "mcrt-2d", "mcrt-3d")
 MC_NOISE_TARGET = 0.2  # auto: Monte Carlo image noise below this fraction of the scene's sigma
 MC_MAX_PACKETS = 1_000_000  # auto rescales no further: ~5 min of mcrt-2d on 2 cores (bright scenes stay unconverged)
+MC_TAU_ALL = 3.0  # the fill-in also re-solves every cell deeper than this Rosseland depth (pole and inner edge):
+#                  seed-to-seed flux scatter 3.9 % -> 0.85 % on a 30 au disc at 1e5 packets (docs/rt.md)
 PUFFED_H_OVER_R = 0.3  # auto: thicker discs get Monte Carlo (mcrt-2d) temperatures
 THIN_N_SUB = 3  # sub-samples per pixel side for thin-disc images
 THIN_MAX_INCL_DEG = 30.0  # auto uses thin-disc images up to this inclination (docs/detect.md, fidelity)
@@ -260,7 +262,10 @@ def choose_fidelity(cfg: dict, beams: dict, qmax: dict, r_edge_au: float, profil
     if fid == "max":
         t_model = "mcrt-3d"
         why = ("fidelity='max' forces the full chain: Monte Carlo on the full 3D density, heated by the star, the "
-               "disc's own dissipation (the heating the Q = 2 solver balances) and T_irr")
+               "disc's own dissipation (the heating the Q = 2 solver balances) and T_irr; the absorbed energy is "
+               "averaged over phi in each (r, theta) ring above tau_R = 3 (a 3D cell's T(E) is biased low by packet "
+               "starvation, the ring's energy is not) and the interior below is re-solved by 3D diffusion with the "
+               "arm-following heating (docs/rt.md, 'A 3D hybrid')")
     else:
         t_model = cfg["rt"]["temperature"]
         why = (f"rt.temperature = {t_model!r} (auto keeps the configured model)")
@@ -333,6 +338,29 @@ def choose_fidelity(cfg: dict, beams: dict, qmax: dict, r_edge_au: float, profil
     return choice
 
 
+def _build_capped(prof, spiral, dustp, fid, grow: float = 1.15, n_try: int = 60, **grid_kwargs):
+    """The 3D model on the chosen beam grid; where that grid exceeds choose_grid's cell limit
+    (e.g. max's beam/3 cells at 680 GHz and 50 pc), the coarsest step that fits: the cell size is
+    raised by 15 % at a time and the choice records the cells per beam actually used."""
+    from . import structure
+
+    beam_au = float(fid["grid_beam_au"]["value"])
+    for i in range(n_try):
+        try:
+            model = structure.build_disc_model(prof, spiral=spiral, dust=dustp, beam_au=beam_au * grow ** i,
+                                               **grid_kwargs)
+        except ValueError as exc:
+            if "max_cells" not in str(exc) or i == n_try - 1:
+                raise
+            continue
+        if i:
+            asked = fid["grid_beam_au"]["value"]
+            fid["grid_beam_au"].update(value=beam_au * grow ** i, asked=asked, reason=fid["grid_beam_au"]["reason"] + (
+                f"; the grid for {asked:.3g} au exceeds choose_grid's cell limit, so the cells were coarsened to "
+                f"{beam_au * grow ** i:.3g} au ({grow:g}^{i}), the finest that fits"))
+        return model
+
+
 def mc_image_noise(camera, rho, parts, opacities, freqs, beams, rms, pixel_arcsec, star=None):
     """Monte Carlo noise of the image from the run's independent part estimates.
 
@@ -369,9 +397,10 @@ def _note_diffusion(fid, T):
     fid["temperature"]["diffusion"] = {
         "cells_filled": info.n_filled, "fraction_of_dust_cells": info.fraction, "picard_iterations": info.iterations,
         "heat_in_erg_s": info.heat_in, "flux_out_erg_s": info.flux_out, "wall_s": info.wall_s,
-        "reason": ("optically thick cells (Rosseland tau from the pole > 3) that the Monte Carlo samples poorly "
-                   "(relative error > 0.1 or < 30 packet events) take the radiative-diffusion solution with the "
-                   "well-sampled cells as boundary values (sgdisc.rt.diffusion; Min et al. 2009)")}
+        "reason": ("optically thick cells that the Monte Carlo samples poorly (Rosseland tau from the pole > 3 and "
+                   "relative error > 0.1 or < 30 packet events), and every cell deeper than tau_R = "
+                   f"{MC_TAU_ALL:g} from both the pole and the inner edge, take the radiative-diffusion solution with "
+                   "the other cells as boundary values (sgdisc.rt.diffusion; Min et al. 2009)")}
 
 
 def _debiased_snr(sig, sig_mc, P):
@@ -574,7 +603,7 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
                                                "the default arm-resolving grid (thin-disc images do not use it)")
         spiral = model.spiral
     else:
-        model = structure.build_disc_model(prof, spiral=spiral, dust=dustp, beam_au=fid["grid_beam_au"]["value"])
+        model = _build_capped(prof, spiral, dustp, fid)
         spiral = model.spiral
     tick("structure", t0)
 
@@ -590,7 +619,7 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
         return rt.dust_temperature(t_model, model.grid, rho=model.rho_dust, opacities=opac, star=star,
                                    t_irr=d["t_irr_k"], n_packets=n_packets, seed=int(cfg["seed"]), profile=prof,
                                    accretion_heating=True, rho_gas=model.rho_gas, config=_mc_config(),
-                                   diffusion=True)
+                                   diffusion=True, tau_all=MC_TAU_ALL)
 
     if model is None:
         T = None  # thin images evaluate the semi-analytic T(R) themselves
@@ -663,7 +692,7 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
 
     # 6. observations and 7. detectability
     t_obs = t_det = 0.0
-    cal = detect.load_calibration()
+    cals = {m: detect.load_calibration(mode=m) for m in ("beam", "uv")}  # p(detected) of the observation's mode
     geom_sky = detect.disc_geometry((npix, npix), pix, s["inclination_deg"], s["pa_deg"])
     per_freq = {}
     key = jax.random.PRNGKey(int(cfg["seed"]))
@@ -693,10 +722,11 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
         chk0 = detect.spiral_check(obs0.image, rings, obs.rms_jy_beam)
         area = beam_area_pixels(obs.beam, pix)
         axi = detect.axisymmetric_detection(obs0.image, obs.rms_jy_beam, area, obs.image)
-        p_det = float(cal.probability(snr)) if cal is not None else None
+        cal = cals[obs.mode]
+        p_det = float(cal.probability(snr, f)) if cal is not None else None
         model_err = SEMI_ANALYTIC_SNR_REL_ERROR if t_model == "semi-analytic" else 0.0
         snr_range = [snr * (1 - model_err), snr * (1 + model_err)]
-        p_range = [float(cal.probability(x)) for x in snr_range] if cal is not None else None
+        p_range = [float(cal.probability(x, f)) for x in snr_range] if cal is not None else None
         t_det += time.perf_counter() - t0
         tag = f"{f:g}GHz"
         per_freq[tag] = {
@@ -709,7 +739,9 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
             "snr_spiral_model_range": snr_range, "p_detect_spiral_model_range": p_range,
             "verdict_robust": (None if p_range is None else bool((p_range[0] >= 0.5) == (p_range[1] >= 0.5))),
             "snr_spiral_raw": snr_raw, "snr_spiral_mc_debiased": mc_noise is not None,
-            "calibration": (cal.source if cal is not None else "none: run experiments/detect_calibration.py"),
+            "calibration": (f"{obs.mode} mode" + (f", {cal.band_for(f):g} GHz table" if cal.bands else "")
+                            + f": {cal.source}" if cal is not None
+                            else f"none for {obs.mode} mode: run experiments/detect_calibration.py --mode {obs.mode}"),
             "spiral_check_noisy": {"detected": bool(chk["detected"]), "fraction": float(chk["fraction"]),
                                    "run_arcsec": float(chk["run_arcsec"])},
             "spiral_check_noiseless": {"detected": bool(chk0["detected"]), "fraction": float(chk0["fraction"]),
@@ -894,12 +926,14 @@ def _detect_compute(points, options):
             status[part] = r["status"][:k]
             vals["fidelity_path"][part] = 0
             model_err[part] = SEMI_ANALYTIC_SNR_REL_ERROR
+    uv_point = np.zeros(n, bool)  # observed in uv mode (pipeline.run points): the uv calibration
     for i in np.nonzero(~batched & ~invalid)[0]:
         try:
             o, s = _detect_run_point(points, options, i)
         except ValueError as exc:
             status[i] = 1 if "no disc" in str(exc) else 2
             continue
+        uv_point[i] = o["mode"] == "uv"
         vals["snr_spiral"][i] = o["snr_spiral"]
         vals["p_detect_spiral"][i] = np.nan if o["p_detect_spiral"] is None else o["p_detect_spiral"]
         for q in ("peak_snr", "rms_jy_beam", "flux_model_jy", "flux_recovered_jy"):
@@ -913,10 +947,12 @@ def _detect_compute(points, options):
         model_err[i] = (rng[1] / o["snr_spiral"] - 1.0) if (rng and o["snr_spiral"] > 0) else 0.0
     from . import detect as _det
 
-    cal = _det.load_calibration()
-    if cal is not None:
+    cal, cal_uv = _det.load_calibration(mode="beam"), _det.load_calibration(mode="uv")
+    if cal is not None and cal_uv is not None:
         snr = vals["snr_spiral"]
-        lo, hi = cal.probability(snr * (1 - model_err)), cal.probability(snr * (1 + model_err))
+        fq = f64("freq_ghz")
+        prob = lambda x: np.where(uv_point, cal_uv.probability(x, fq), cal.probability(x, fq))  # noqa: E731
+        lo, hi = prob(snr * (1 - model_err)), prob(snr * (1 + model_err))
         vals["p_detect_model_lo"], vals["p_detect_model_hi"] = lo, hi
         vals["verdict_robust"] = (lo >= 0.5) == (hi >= 0.5)
     status[invalid] = -3  # sgdisc.scan.STATUS_INVALID_INPUT: r_out <= r_in

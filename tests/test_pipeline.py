@@ -223,3 +223,25 @@ def test_part_scatter_estimates_the_noise_of_the_mean_and_its_power():
     # sum_p d_p.d_p estimates E|noise of the mean|^2 = n^2 s_p^2 / P
     assert float(np.sum(dev ** 2)) == pytest.approx(n * n * s_p ** 2 / P, rel=0.05)
     assert dev.shape == (P, 1, n, n)
+
+
+def test_grid_over_the_cell_limit_is_coarsened_to_the_finest_that_fits():
+    """max's beam/3 cells can exceed choose_grid's limit (680 GHz at 50 pc): the pipeline then uses
+    the finest cell size that fits, and records what it asked for and what it used."""
+    from sgdisc import dust as _dust, structure
+
+    prof = sgdisc.solve_disc(1e-7, 40.0)
+    spiral = structure.make_spiral_params(m=4.0)
+    dustp = _dust.make_dust_params(n_dust=1)
+    with pytest.raises(ValueError, match="max_cells"):
+        structure.build_disc_model(prof, spiral=spiral, dust=dustp, beam_au=2.0, max_cells=2e5)
+    fid = {"grid_beam_au": {"value": 2.0, "reason": "test"}}
+    model = pipeline._build_capped(prof, spiral, dustp, fid, max_cells=2e5)
+    g = fid["grid_beam_au"]
+    assert g["asked"] == 2.0 and g["value"] > 2.0 and "coarsened" in g["reason"]
+    assert model.grid.n_cells <= 2e5
+    with pytest.raises(ValueError, match="max_cells"):  # one step finer would not fit
+        structure.build_disc_model(prof, spiral=spiral, dust=dustp, beam_au=g["value"] / 1.15, max_cells=2e5)
+    fid = {"grid_beam_au": {"value": 20.0, "reason": "test"}}  # fits: unchanged
+    pipeline._build_capped(prof, spiral, dustp, fid, max_cells=2e5)
+    assert fid["grid_beam_au"] == {"value": 20.0, "reason": "test"}
