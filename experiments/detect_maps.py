@@ -103,7 +103,9 @@ def figure(scans, path):
             a = axs[i, j]
             sel = (0, jf, j)
             snr = s["detect/snr_spiral"][sel]
-            p = s["detect/p_detect_spiral"][sel]
+            # p from the stored S/N with the calibration now stored (beam mode: the batched map path; the
+            # band's own table), so the figure follows a recalibration without rerunning the map
+            p = np.where(np.isfinite(snr), CAL.probability(np.nan_to_num(snr), f), np.nan)
             frag = s["detect/fragments"][sel]
             erased = s["detect/spiral_erased"][sel]
             X, Y = np.meshgrid(R, md)
@@ -116,11 +118,14 @@ def figure(scans, path):
                 a.contour(X, Y, np.nan_to_num(p), levels=[0.5], colors="orange", linewidths=1.6)
             # the verdict's model range (docs/fidelity.md): p = 0.5 at S/N x (1 -/+ 25 %)
             for fac in (1 - pipeline.SEMI_ANALYTIC_SNR_REL_ERROR, 1 + pipeline.SEMI_ANALYTIC_SNR_REL_ERROR):
-                pe = CAL.probability(np.nan_to_num(snr) * fac)
+                pe = CAL.probability(np.nan_to_num(snr) * fac, f)
                 if np.nanmax(pe) >= 0.5 > np.nanmin(pe):
                     a.contour(X, Y, pe, levels=[0.5], colors="orange", linewidths=0.8, linestyles="--")
             ok = (np.nan_to_num(p) >= 0.5) & ~frag
             a.set_title(f"{d:g} pc, {f:g} GHz, T$_{{irr}}$ = {tk:g} K: {ok.sum()} detectable & stable", fontsize=8)
+            rng = (f" (Mdot {md[ok.any(1)].min():.2g} - {md[ok.any(1)].max():.2g})" if ok.any() else
+                   f" (max S/N {np.nanmax(snr):.3g})")
+            print(f"{d:g} pc, {f:g} GHz, T_irr = {tk:g} K: {ok.sum()} of {ok.size} detectable (p >= 0.5) & stable{rng}")
             a.set_yscale("log")
             if i == len(rows) - 1:
                 a.set_xlabel("R$_{out}$ [au]")
