@@ -12,7 +12,10 @@ the same seed gives the same noise realisation when both are in uv mode), and th
 Results go to figures/fidelity_auto_vs_max.json after every scene (rerun with --resume to skip
 finished scenes), the figure to figures/fidelity_auto_vs_max.png.
 
-    python3 experiments/fidelity_auto_vs_max.py [--photons 20000] [--scenes 4] [--resume]
+Each scene also runs the axisymmetric Monte Carlo reference (auto's choices with
+``force={"temperature": "mcrt-2d"}``, the same packets; ``--no-2d`` skips it).
+
+    python3 experiments/fidelity_auto_vs_max.py [--photons 20000] [--scenes 4] [--resume] [--no-2d]
 """
 
 from __future__ import annotations
@@ -41,14 +44,14 @@ SCENES = [  # one band per run, so that max's grid (cells <= beam/3) is that ban
 ]
 
 
-def _run(doc, fidelity, photons, tmp, tag):
+def _run(doc, fidelity, photons, tmp, tag, force=None):
     d = json.loads(json.dumps(doc))
     d["fidelity"] = fidelity
     d.setdefault("rt", {})["n_photons"] = int(photons)
     cfg = pipeline.validate_config(d)
-    out = pathlib.Path(tmp) / f"{tag}_{fidelity}"
+    out = pathlib.Path(tmp) / f"{tag}_{fidelity}{'_forced' if force else ''}"
     t0 = time.perf_counter()
-    s = pipeline.run(cfg, out_dir=out, previews=False, log=None)
+    s = pipeline.run(cfg, out_dir=out, previews=False, log=None, force=force)
     wall = time.perf_counter() - t0
     imgs = {k: read_image(out / f"obs_{k}.fits")[0] for k in s["observations"]}
     return s, imgs, wall
@@ -90,6 +93,30 @@ def compare(tag, sa, ia, wa, sm, im, wm):
     return rows
 
 
+def rescore(rows):
+    """p(detected), verdicts and verdict_robust recomputed from the stored S/N_spiral values with the
+    calibration now stored (uv mode: these scenes are observed in uv mode; per-band tables), so
+    the table follows a recalibration without rerunning the chains."""
+    from sgdisc import detect
+
+    cals = {m: detect.load_calibration(mode=m) for m in ("beam", "uv")}
+    for r in rows:
+        f = float(r["band"].replace("GHz", ""))
+        for k in ("auto", "max", "2d"):
+            if r.get(f"snr_{k}") is None:
+                continue
+            mode = r.get(f"mode_{k}", r.get("mode_auto", "uv"))
+            r[f"p_{k}"] = float(cals[mode].probability(r[f"snr_{k}"], f))
+            r[f"verdict_{k}"] = r[f"p_{k}"] >= 0.5
+        rng = r.get("snr_model_range_auto")
+        if rng:
+            lo, hi = (float(cals[r["mode_auto"]].probability(x, f)) for x in rng)
+            r["p_model_range_auto"] = [lo, hi]
+            r["verdict_robust_auto"] = (lo >= 0.5) == (hi >= 0.5)
+        r["verdicts_agree"] = r["verdict_auto"] == r["verdict_max"] and r["arm_auto"] == r["arm_max"]
+    return rows
+
+
 def figure(rows):
     import matplotlib
 
@@ -99,11 +126,19 @@ def figure(rows):
     fig, ax = plt.subplots(1, 3, figsize=(14, 4.4))
     lab = [f"{r['scene']}\n{r['band']}" for r in rows]
     x = np.arange(len(rows))
-    ax[0].bar(x - 0.2, [r["snr_auto"] for r in rows], 0.4, label="auto")
-    ax[0].bar(x + 0.2, [r["snr_max"] for r in rows], 0.4, label="max")
+    has2 = any(r.get("snr_2d") is not None for r in rows)
+    w = 0.27 if has2 else 0.4
+    ax[0].bar(x - w, [r["snr_auto"] for r in rows], w, label="auto")
+    if has2:
+        ax[0].bar(x, [r.get("snr_2d") or 0 for r in rows], w, label="mcrt-2d")
+    ax[0].bar(x + w, [r["snr_max"] for r in rows], w, label="max")
     ax[0].set_yscale("log")
     ax[0].set_ylim(0.1, 3 * max(max(r["snr_auto"], r["snr_max"]) for r in rows))
-    ax[0].axhline(30.1, color="k", ls=":", lw=1, label="S/N$_{50}$ (calibration)")
+    from sgdisc import detect
+
+    cal = detect.load_calibration(mode="uv")
+    ax[0].axhline(dict(cal.bands).get(220.0, cal).snr50, color="k", ls=":", lw=1,
+                  label="S/N$_{50}$ (uv calibration, 220 GHz)")
     ax[0].set_ylabel("S/N$_{spiral}$")
     ax[0].legend(fontsize=8)
     ax[1].bar(x, [r["dimage_rms_sigma"] or 0 for r in rows], 0.4, label="rms")
@@ -112,8 +147,10 @@ def figure(rows):
     ax[1].set_yscale("log")
     ax[1].set_ylabel("|I_auto − I_max| / σ inside the disc")
     ax[1].legend(fontsize=8)
-    ax[2].bar(x - 0.2, [r["time_auto_s"] for r in rows], 0.4, label="auto")
-    ax[2].bar(x + 0.2, [r["time_max_s"] for r in rows], 0.4, label="max")
+    ax[2].bar(x - w, [r["time_auto_s"] for r in rows], w, label="auto")
+    if has2:
+        ax[2].bar(x, [r.get("time_2d_s") or 0 for r in rows], w, label="mcrt-2d")
+    ax[2].bar(x + w, [r["time_max_s"] for r in rows], w, label="max")
     ax[2].set_ylabel("wall time per run [s]")
     ax[2].legend(fontsize=8)
     for a in ax:
@@ -122,7 +159,8 @@ def figure(rows):
     for i, r in enumerate(rows):
         ax[0].text(i, max(r["snr_auto"], r["snr_max"], 1e-3) * 1.2, "agree" if r["verdicts_agree"] else "DIFFER",
                    ha="center", fontsize=6, color="g" if r["verdicts_agree"] else "r")
-    fig.suptitle("fidelity auto vs max (pipeline.run, same seed): Fig. 6.8 discs, C40-8 1 h", fontsize=10)
+    fig.suptitle("fidelity auto vs mcrt-2d vs max (pipeline.run, same seed): Fig. 6.8 discs, C40-8 1 h; max = mcrt-3d "
+                 "hybrid (phi-averaged energy + 3D diffusion interior)", fontsize=10)
     fig.tight_layout()
     fig.savefig(ROOT / "figures" / "fidelity_auto_vs_max.png", dpi=110)
 
@@ -132,6 +170,8 @@ def main():
     ap.add_argument("--photons", type=int, default=20000, help="MC packets of the max runs (rt.n_photons)")
     ap.add_argument("--scenes", type=int, default=len(SCENES))
     ap.add_argument("--resume", action="store_true", help="keep the scenes already in the JSON")
+    ap.add_argument("--no-2d", dest="with_2d", action="store_false",
+                    help="skip the mcrt-2d reference run (force temperature = mcrt-2d on auto's choices)")
     ap.add_argument("--only", default="", help="comma-separated scene tags to run (default: the first --scenes)")
     args = ap.parse_args()
     done = json.loads(OUT_JSON.read_text()) if (args.resume and OUT_JSON.exists()) else {"rows": [], "meta": {}}
@@ -145,6 +185,11 @@ def main():
                 continue
             sa, ia, wa = _run(doc, "auto", args.photons, tmp, tag)
             print(f"{tag}: auto {wa:.0f} s", flush=True)
+            s2 = w2 = None
+            if args.with_2d:  # the axisymmetric Monte Carlo reference on auto's grid
+                s2, _, w2 = _run(doc, "auto", args.photons, tmp, tag, force={"temperature": "mcrt-2d",
+                                                                            "n_photons": args.photons})
+                print(f"{tag}: mcrt-2d {w2:.0f} s", flush=True)
             try:
                 sm, im, wm = _run(doc, "max", args.photons, tmp, tag)
             except ValueError as exc:  # a stage refused the max chain (e.g. the grid's cell limit)
@@ -155,15 +200,24 @@ def main():
             print(f"{tag}: max {wm:.0f} s ({time.time() - t_all:.0f} s so far)", flush=True)
             rows = compare(tag, sa, ia, wa, sm, im, wm)
             for r in rows:
+                if s2 is not None:
+                    o2 = s2["observations"][r["band"]]
+                    r.update(snr_2d=o2["snr_spiral"], p_2d=o2["p_detect_spiral"], flux_2d_jy=o2["flux_model_jy"],
+                             arm_2d=o2["spiral_check_noisy"]["detected"], time_2d_s=w2,
+                             verdict_2d=bool((o2["p_detect_spiral"] or 0) >= 0.5),
+                             mc_noise_sigma_2d=s2["fidelity"]["choices"].get("n_photons", {}).get(
+                                 "mc_noise_over_sigma", {}).get(r["band"]))
                 r["choices_max"] = {k: v["value"] for k, v in sm["fidelity"]["choices"].items()}
                 r["choices_auto"] = {k: v["value"] for k, v in sa["fidelity"]["choices"].items()}
             done["rows"] += rows
             OUT_JSON.write_text(json.dumps(done, indent=1, default=pipeline._json_default))
-    rows = done["rows"]
-    print(f"{'scene':<18s} {'band':>7s} {'S/N auto':>9s} {'S/N max':>9s} {'ratio':>6s} {'p a/m':>9s} {'arm a/m':>8s} "
+    rows = rescore(done["rows"])
+    OUT_JSON.write_text(json.dumps(done, indent=1, default=pipeline._json_default))
+    print(f"{'scene':<18s} {'band':>7s} {'S/N auto':>9s} {'S/N 2d':>8s} {'S/N max':>9s} {'ratio':>6s} {'p a/m':>9s} {'arm a/m':>8s} "
           f"{'dI rms/s':>8s} {'dI max/s':>8s} {'t auto':>7s} {'t max':>7s}")
     for r in rows:
-        print(f"{r['scene']:<18s} {r['band']:>7s} {r['snr_auto']:9.3g} {r['snr_max']:9.3g} "
+        print(f"{r['scene']:<18s} {r['band']:>7s} {r['snr_auto']:9.3g} {r.get('snr_2d') or float('nan'):8.3g} "
+              f"{r['snr_max']:9.3g} "
               f"{(r['snr_ratio'] or float('nan')):6.2f} {r['p_auto']:4.2f}/{r['p_max']:4.2f} "
               f"{('y' if r['arm_auto'] else 'n') + '/' + ('y' if r['arm_max'] else 'n'):>8s} "
               f"{(r['dimage_rms_sigma'] or float('nan')):8.3g} {(r['dimage_max_sigma'] or float('nan')):8.3g} "

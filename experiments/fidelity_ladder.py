@@ -11,6 +11,8 @@ replaced by auto's (same seed, same uv coverage, hence the same thermal-noise re
   2d-N        mcrt-2d, all sizes
   3d-1        mcrt-3d, 1 size
   max         mcrt-3d, all sizes
+(the Monte Carlo rungs with the pipeline's diffusion fill-in, tau_all = 3; mcrt-3d is the hybrid of
+docs/rt.md: phi-averaged absorbed energy per ring, 3D diffusion in the thick interior)
 
 Per rung: total flux, peak/sigma, S/N_spiral (debiased and raw), p, the arm check, the MC image
 noise in units of sigma (Monte Carlo rungs), what the diffusion fill-in did, and the rms / max of
@@ -18,8 +20,8 @@ the difference of the noisy images from max's inside the disc in units of sigma;
 Sky and observed images go to figures/fidelity_ladder[_TAG].npz (float32, not committed); the
 table to figures/fidelity_ladder[_TAG].json after every rung (``--resume`` keeps finished
 rungs). ``--figure`` redraws figures/fidelity_ladder.png from fidelity_ladder.json and, if
-present, fidelity_ladder_before_diffusion.json (the same ladder before the MC had its diffusion
-fill-in).
+present, fidelity_ladder_fill_only.json (session 3: fill-in by statistics only, bare mcrt-3d) and
+fidelity_ladder_before_diffusion.json (the same ladder before the MC had its diffusion fill-in).
 
     python3 experiments/fidelity_ladder.py [--mdot 2.8e-7] [--freq 220] [--photons 200000] [--resume] [--figure]
 """
@@ -54,21 +56,23 @@ def figure():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    sets = [("MC with diffusion fill-in", ROOT / "figures" / "fidelity_ladder.json"),
-            ("bare MC (before)", ROOT / "figures" / "fidelity_ladder_before_diffusion.json")]
+    sets = [("now: fill-in with tau_all = 3, mcrt-3d hybrid", ROOT / "figures" / "fidelity_ladder.json"),
+            ("fill-in only, bare mcrt-3d (session 3)", ROOT / "figures" / "fidelity_ladder_fill_only.json"),
+            ("bare MC (before the fill-in)", ROOT / "figures" / "fidelity_ladder_before_diffusion.json")]
     sets = [(lab, json.loads(p.read_text())["rows"]) for lab, p in sets if p.exists()]
     names = [r[0] for r in RUNGS]
     fig, ax = plt.subplots(1, 4, figsize=(16, 4.2))
+    wd = 0.8 / len(sets)
     for j, (lab, rows) in enumerate(sets):
-        x = np.array([i for i, n in enumerate(names) if n in rows], dtype=float) + (0.2 if j else -0.2)
+        x = np.array([i for i, n in enumerate(names) if n in rows], dtype=float) + (j - (len(sets) - 1) / 2) * wd
         rr = [rows[n] for n in names if n in rows]
-        ax[0].bar(x, [r["flux_jy"] for r in rr], 0.38, label=lab)
-        ax[1].bar(x, [r["peak_snr"] for r in rr], 0.38, label=lab)
-        ax[2].bar(x, [r["snr_spiral"] for r in rr], 0.38, label=lab + " (debiased)")
+        ax[0].bar(x, [r["flux_jy"] for r in rr], wd, label=lab)
+        ax[1].bar(x, [r["peak_snr"] for r in rr], wd, label=lab)
+        ax[2].bar(x, [r["snr_spiral"] for r in rr], wd, label=lab + " (debiased)")
         ax[2].scatter(x, [np.nan if r.get("snr_spiral_raw") is None else r["snr_spiral_raw"] for r in rr], marker="_", s=200, color="k", zorder=3,
                       label="raw (MC noise included)" if j == 0 else None)
         ax[3].bar(x, [(r.get("mc_noise_over_sigma") or {}).get(next(iter(r.get("mc_noise_over_sigma") or {"": 0})), 0)
-                      for r in rr], 0.38, label=lab)
+                      for r in rr], wd, label=lab)
     ax[3].axhline(0.2, color="r", ls="--", lw=1, label="0.2σ target")
     for a, t in zip(ax, ("total flux [Jy]", "peak / σ", "S/N$_{spiral}$", "MC image noise / σ (part scatter)")):
         a.set_xticks(range(len(names)))

@@ -1,12 +1,14 @@
-"""auto's detectability verdicts against the Monte Carlo chain on a sample of scenes.
+"""auto's detectability verdicts against the Monte Carlo chain and against max on a sample of scenes.
 
-The reference is ``pipeline.run`` with the temperature forced to ``mcrt-2d`` (star + accretion
-heating + diffusion fill-in, 1e5 packets, 3D ray trace): the most complete chain that converges
-for the spiral statistic on this machine. mcrt-3d at CI-affordable packet counts is not a valid
-referee (a 40 au disc at 50 pc: 0.95 Jy against 1.82 Jy from mcrt-2d, its midplane starved;
-docs/fidelity.md). Tolerances: auto's S/N_spiral within its stated model error
-(pipeline.SEMI_ANALYTIC_SNR_REL_ERROR = 25 %; measured 14 % here) and the flux within 10 %
-(measured 4-5 %); the verdict (p >= 0.5) must agree wherever auto calls it robust.
+The first reference is ``pipeline.run`` with the temperature forced to ``mcrt-2d`` (star +
+accretion heating + diffusion fill-in, 1e5 packets, 3D ray trace). The second is
+``fidelity="max"`` itself: the mcrt-3d hybrid (phi-averaged absorbed energy per ring + 3D
+diffusion interior; bare mcrt-3d at these packet counts was starved, 0.95 Jy against 1.82 Jy from
+mcrt-2d for the 50 pc disc), all 20 sizes, the beam/3 grid, uv mode, 2e4 packets (~2 min; its
+spiral statistic is debiased for its MC noise). Tolerances: auto's S/N_spiral within its stated
+model error (pipeline.SEMI_ANALYTIC_SNR_REL_ERROR = 25 %; measured 14 % against mcrt-2d and 12 %
+against max here) and the flux within 10 % (measured 4-5 %); the verdict (p >= 0.5) must agree
+wherever auto calls it robust.
 """
 
 import pytest
@@ -39,3 +41,19 @@ def test_auto_verdict_agrees_with_the_monte_carlo_chain(doc):
         assert auto["snr_spiral"] == pytest.approx(ref["snr_spiral"], rel=pipeline.SEMI_ANALYTIC_SNR_REL_ERROR)
     else:
         assert auto["snr_spiral"] < 10 and auto["p_detect_spiral"] < 0.01
+
+
+def test_auto_verdict_agrees_with_max_on_the_resolved_scene():
+    """The 50 pc scene under fidelity='max' (measured: S/N 46.4 vs auto 51.8, 1.96 vs 1.88 Jy)."""
+    doc = {**SCENES[0], "fidelity": "max", "rt": {"n_photons": 20_000}}
+    cfg = pipeline.validate_config(doc)
+    s_max = pipeline.run(cfg, write=False, log=None)
+    ch = s_max["fidelity"]["choices"]
+    assert ch["temperature"]["value"] == "mcrt-3d" and ch["mode"]["value"] == "uv"
+    assert ch["n_sizes"]["value"] > 1 and ch["temperature"]["diffusion"]["cells_filled"] > 0
+    ref = next(iter(s_max["observations"].values()))
+    auto = next(iter(pipeline.run(pipeline.validate_config(SCENES[0]), write=False, log=None)["observations"].values()))
+    assert auto["verdict_robust"]
+    assert (auto["p_detect_spiral"] >= 0.5) == (ref["p_detect_spiral"] >= 0.5)
+    assert auto["flux_model_jy"] == pytest.approx(ref["flux_model_jy"], rel=0.10)
+    assert auto["snr_spiral"] == pytest.approx(ref["snr_spiral"], rel=pipeline.SEMI_ANALYTIC_SNR_REL_ERROR)
