@@ -203,39 +203,33 @@ def make_dust_tables(opacities, lam_um=None, scattering_mode: int = 1) -> DustTa
     )
 
 
-def emission_from_temperature(tables: DustTables, temperature):
-    """emis_s(T) = 4 pi sum kabs B(T) dnu per gram [erg/s/g] for T (n_s, ...) [K] (numpy): the exact
-    inverse of ``temperature_from_emission`` (the same log-log table and T^(4 + beta) extrapolation
-    below it); 0 where T <= 0."""
-    T = np.asarray(temperature, dtype=np.float64)
+def _emission_table_map(tables: DustTables, x, to_emission: bool):
+    """Per species, log-linear interpolation between ln T and ln emis_s on the tables' grid, with
+    the power-law extrapolation emis ~ T^(4 + beta) below it (the first interval's slope) and
+    clamping above; 0 where x <= 0. to_emission: T -> emis, else emis -> T (exact inverses)."""
+    x = np.asarray(x, dtype=np.float64)
     logt = np.asarray(tables.log_t)
     em = np.asarray(tables.emis)
-    out = np.zeros_like(T)
-    for s in range(T.shape[0]):
+    out = np.zeros_like(x)
+    for s in range(x.shape[0]):
         ls = np.log(np.maximum(em[s], 1e-300))
-        pos = T[s] > 0
-        lt = np.log(np.where(pos, T[s], 1.0))
         slope = (ls[1] - ls[0]) / (logt[1] - logt[0])
-        le = np.interp(lt, logt, ls)
-        le = np.where(lt < logt[0], ls[0] + (lt - logt[0]) * slope, le)
-        out[s] = np.where(pos, np.exp(le), 0.0)
+        xs, ys = (logt, ls) if to_emission else (ls, logt)
+        pos = x[s] > 0
+        lx = np.log(np.where(pos, x[s], 1.0))
+        ly = np.interp(lx, xs, ys)
+        ext = (lx - xs[0]) * slope if to_emission else (lx - xs[0]) / slope
+        ly = np.where(lx < xs[0], ys[0] + ext, ly)
+        out[s] = np.where(pos, np.exp(ly), 0.0)
     return out
+
+
+def emission_from_temperature(tables: DustTables, temperature):
+    """emis_s(T) = 4 pi sum kabs B(T) dnu per gram [erg/s/g] for T (n_s, ...) [K] (numpy): the exact
+    inverse of ``temperature_from_emission`` (the same table and extrapolation); 0 where T <= 0."""
+    return _emission_table_map(tables, temperature, to_emission=True)
 
 
 def temperature_from_emission(tables: DustTables, emis_per_gram):
     """Invert emis_s(T) = 4 pi sum kabs B(T) dnu for T (n_s, ...) [K]; 0 where emis <= 0 (numpy)."""
-    e = np.asarray(emis_per_gram, dtype=np.float64)
-    logt = np.asarray(tables.log_t)
-    out = np.zeros_like(e)
-    em = np.asarray(tables.emis)
-    for s in range(e.shape[0]):
-        ls = np.log(np.maximum(em[s], 1e-300))
-        pos = e[s] > 0
-        le = np.log(np.where(pos, e[s], 1.0))
-        # power-law extrapolation below the table: emis ~ T^(4 + beta)
-        slope = (ls[1] - ls[0]) / (logt[1] - logt[0])
-        lt = np.interp(le, ls, logt)
-        low = le < ls[0]
-        lt = np.where(low, logt[0] + (le - ls[0]) / slope, lt)
-        out[s] = np.where(pos, np.exp(lt), 0.0)
-    return out
+    return _emission_table_map(tables, emis_per_gram, to_emission=False)
