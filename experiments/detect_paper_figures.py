@@ -60,12 +60,10 @@ def one_run(mdot, dpc, freqs, trapping, fidelity, tmp):
     t0 = time.perf_counter()
     try:
         cfg = pipeline.validate_config(doc)
-        try:
-            s = pipeline.run(cfg, out_dir=out, previews=False, log=None)
-        except ValueError as exc:
-            if "max_cells" not in str(exc):
-                raise
-            s, rec["grid_workaround"] = _run_coarse_grid(cfg, out, exc)
+        # (pipeline.run no longer refuses a grid over choose_grid's cell limit: thin runs write model.h5
+        # on the arm-resolving grid, 3D runs coarsen the cells to the finest that fits; recorded in
+        # fidelity.choices.grid_beam_au)
+        s = pipeline.run(cfg, out_dir=out, previews=False, log=None)
     except Exception as exc:  # keep going: one failed run leaves an empty panel, not an empty figure
         rec["wall_s"] = time.perf_counter() - t0
         rec["error"] = f"{type(exc).__name__}: {exc}"
@@ -94,59 +92,6 @@ def one_run(mdot, dpc, freqs, trapping, fidelity, tmp):
     print(f"  {tag}: {rec['wall_s']:.1f} s  (" + ", ".join(f"{k} {v:.1f}" for k, v in s["timings_s"].items())
           + ")", flush=True)
     return rec
-
-
-def _run_coarse_grid(cfg, out, exc):
-    """pipeline.run builds the 3D grid (for model.h5) even when it images with the thin-disc formal
-    solution, and the grid refuses > 5e6 cells (the 680 GHz beam at 50 pc). Where the images are
-    thin (auto, semi-analytic, well-mixed, i <= 30 deg; checked again on the rerun's summary), the
-    grid does not enter the images or anything observed from them, so rerun with a coarser forced
-    ``grid_beam_au`` (``pipeline.run(force=...)``, recorded in the summary's fidelity choices).
-    Elsewhere (3D ray trace, Monte Carlo) the refusal stands."""
-    import inspect
-    import re
-
-    thin_possible = (cfg["fidelity"] == "auto" and not cfg["dust"]["trapping"]
-                     and cfg["rt"]["temperature"] == "semi-analytic"
-                     and cfg["scene"]["inclination_deg"] <= pipeline.THIN_MAX_INCL_DEG)
-    m = re.search(r"= ([0-9.e+]+) cells exceeds max_cells = ([0-9.e+]+)", str(exc))
-    if not thin_possible or m is None or "force" not in inspect.signature(pipeline.run).parameters:
-        raise exc
-    # the grid's cells ~ 1 / grid_beam_au^2 (r and phi); the auto value is beam_au_sky x 3 (one beam)
-    try:
-        beam_au = _grid_beam_au(cfg)
-    except Exception:  # private helpers changed: ask pipeline.run itself (renders the images once more)
-        beam_au = float(pipeline.run(cfg, write=False, stop_after="images", log=None)
-                        ["fidelity"]["grid_beam_au"]["value"])
-    factor = 1.15 * float(np.sqrt(float(m.group(1)) / float(m.group(2))))
-    for _ in range(4):
-        try:
-            s = pipeline.run(cfg, out_dir=out, previews=False, log=None, force={"grid_beam_au": beam_au * factor})
-        except ValueError as e2:
-            if "max_cells" not in str(e2):
-                raise
-            factor *= 1.5
-            continue
-        if s["fidelity"]["choices"]["imaging"]["value"] != "thin":  # the grid entered the images: refuse
-            raise exc
-        note = {"refused": str(exc), "grid_beam_au_auto": beam_au, "grid_beam_au_forced": beam_au * factor,
-                "why": "thin-disc images: the 3D grid only feeds model.h5"}
-        print(f"    grid refused ({exc}); thin images, so reran with grid_beam_au x{factor:.3g}", flush=True)
-        return s, note
-    raise exc
-
-
-def _grid_beam_au(cfg):
-    """auto's grid_beam_au (pipeline.choose_fidelity): 3 x the finest predicted bmin at the source [au]."""
-    from sgdisc.observe import coverage
-    from sgdisc.observe.simulate import _weights, predict_beam
-
-    bmin = []
-    for f in cfg["scene"]["freq_ghz"]:
-        sc = pipeline._scene(cfg, float(f))
-        cov = coverage(sc)
-        bmin.append(predict_beam(cov, _weights(cov, sc, 256, 0.01)).bmin)
-    return 3.0 * min(bmin) * cfg["scene"]["distance_pc"]
 
 
 def sky_contrast_profile(sky, pix_arcsec, dpc, r_max_au, dr_au=RING_AU):
