@@ -43,7 +43,7 @@ from sgdisc import detect, pipeline
 from sgdisc.observe import coverage, make_beam_observer, make_uv_observer
 from sgdisc.observe import uv as uvm
 from sgdisc.observe.scene import SkyModel
-from sgdisc.observe.simulate import _largest_scale_arcsec
+from sgdisc.observe.simulate import clean_mask_radius_arcsec
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -90,7 +90,6 @@ class UVScene:
         self.freq = f
         self.scene = state["scenes"][f].replace(mode="uv")
         self.cov = coverage(self.scene)
-        self.qmax = float(np.max(np.hypot(self.cov.u, self.cov.v)))
         self.geom = detect.disc_geometry((n, n), pix, cfg["scene"]["inclination_deg"], cfg["scene"]["pa_deg"])
         self.avg = np.asarray(detect.azimuthal_average(self.x, self.geom))
         self.d = self.x - self.avg
@@ -108,8 +107,7 @@ class UVScene:
 
     def observer(self, img):
         """(fn, info) of make_uv_observer with observe_uv's automatic clean mask for ``img``."""
-        r_mask = 0.5 * _largest_scale_arcsec(SkyModel(img, self.pix, self.freq, dec_deg=self.dec), 0.99) * 1.2 \
-            + np.degrees(1.0 / self.qmax) * 3600.0
+        r_mask = clean_mask_radius_arcsec(SkyModel(img, self.pix, self.freq, dec_deg=self.dec), self.scene, self.cov)
         key = round(r_mask / self.pix, 6)
         if key not in self._obs:
             self._obs[key] = make_uv_observer(self.scene, self.n, self.pix, r_mask, self.cov)

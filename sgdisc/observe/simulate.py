@@ -287,6 +287,15 @@ def make_uv_observer(scene: Scene, npix: int, pixel_arcsec: float, mask_radius_a
     return fn, info
 
 
+def clean_mask_radius_arcsec(sky: SkyModel, scene: Scene, cov: Coverage) -> float:
+    """The clean mask radius of ``observe_uv`` [arcsec]: ``scene.clean_mask_arcsec`` if set, else
+    1.2 x the radius holding 99 % of the sky's flux plus one synthesised-beam scale 1/B_max."""
+    if scene.clean_mask_arcsec is not None:
+        return float(scene.clean_mask_arcsec)
+    q = np.max(np.hypot(cov.u, cov.v))
+    return float(0.5 * _largest_scale_arcsec(sky, 0.99) * 1.2 + np.degrees(1.0 / q) * 3600.0)
+
+
 def observe_uv(sky: SkyModel, scene: Scene, key, cov: Optional[Coverage] = None, reason="requested",
                eps: float = 1e-6, clean: bool = True, add_noise: bool = True):
     """Interferometer mode (see module docstring). Image size 2 n x 2 n of the model's pixels.
@@ -295,11 +304,7 @@ def observe_uv(sky: SkyModel, scene: Scene, key, cov: Optional[Coverage] = None,
     leaves the thermal noise out (the CLEAN threshold still uses the predicted RMS). The clean
     mask radius is ``scene.clean_mask_arcsec`` or 1.2 x the 99 %-flux radius plus one beam."""
     cov = coverage(scene) if cov is None else cov
-    if scene.clean_mask_arcsec is not None:
-        r_mask = scene.clean_mask_arcsec
-    else:
-        q = np.max(np.hypot(cov.u, cov.v))
-        r_mask = 0.5 * _largest_scale_arcsec(sky, 0.99) * 1.2 + np.degrees(1.0 / q) * 3600.0
+    r_mask = clean_mask_radius_arcsec(sky, scene, cov)
     fn, info = make_uv_observer(scene, sky.npix, sky.pixel_arcsec, r_mask, cov, eps)
     out = fn(sky.image, key, add_noise=add_noise, clean=clean)
     tsys = noise.system_temperature(scene.freq_ghz, scene.pwv_mm, float(np.max(cov.elevation_deg)), scene.trx)
