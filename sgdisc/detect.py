@@ -50,8 +50,14 @@ __all__ = [
 ]
 
 CALIBRATION_FILE = pathlib.Path(__file__).resolve().parent / "data" / "detect" / "calibration.json"
-CALIBRATION_FILES = {"beam": CALIBRATION_FILE, "uv": CALIBRATION_FILE.with_name("calibration_uv.json")}
+CALIBRATION_FILES = {"beam": CALIBRATION_FILE, "uv": CALIBRATION_FILE.with_name("calibration_uv.json"),
+                     # the maps' surrogate of the blind search (sgdisc.blind), beam mode: p_blind(S/N_spiral)
+                     # (experiments/blind_calibration.py; docs/detect.md, "The maps' blind-search surrogate")
+                     "blind": CALIBRATION_FILE.with_name("calibration_blind.json")}
 FWHM_TO_SIGMA = 1.0 / np.sqrt(8.0 * np.log(2.0))
+# spiral_check's status where the disc has no contrast ring (smaller than the beam, or no arm/interarm
+# structure left after convolution): an answer, not an error
+NOT_RESOLVED = "not resolved: no spiral check possible (the disc has no ring of arm/interarm contrast at this beam)"
 
 
 # ------------------------------------------------------------------------------- geometry
@@ -249,7 +255,7 @@ def contrast_rings(template, geom: DiscGeometry, beam: Beam, r_max: float, frac:
                           n_arm=n_arm, n_inter=n_inter, valid=(n_arm > 0) & (n_inter > 0), step=step,
                           beam_fwhm=fwhm, template_contrast=np.zeros(radii.size))
     ct = np.nan_to_num(arm_contrast(t.reshape(geom.shape), rings), nan=0.0)
-    valid = rings.valid & (ct > 0) & (ct >= min_rel_contrast * max(ct.max(), 0.0))
+    valid = rings.valid & (ct > 0) & (ct >= min_rel_contrast * ct.max(initial=0.0))
     return dataclasses.replace(rings, valid=valid, template_contrast=ct)
 
 
@@ -261,7 +267,9 @@ def arm_contrast(image, rings: ContrastRings) -> np.ndarray:
     nr = rings.radii.size
 
     def ring_mean(idx, ring, n):
-        vals = flat[..., idx].reshape(-1, idx.size)
+        # (batch, pixels) with an explicit batch size: reshape(-1, 0) is ambiguous for an empty pixel
+        # set (a disc smaller than the beam has no ring at all)
+        vals = flat[..., idx].reshape(int(np.prod(flat.shape[:-1], dtype=np.int64)), idx.size)
         out = np.stack([np.bincount(ring, weights=v, minlength=nr) for v in vals])
         with np.errstate(invalid="ignore", divide="ignore"):
             return out.reshape(flat.shape[:-1] + (nr,)) / n
@@ -283,13 +291,16 @@ def _longest_run(mask: np.ndarray) -> int:
 def spiral_check(image, rings: ContrastRings, rms: float, n_sigma: float = 3.0) -> dict:
     """The paper-like verdict on a (noisy, restored) image: detected where C(r) > n_sigma rms over
     a contiguous range of radii >= one beam FWHM. Returns detected (bool), fraction (share of the
-    valid rings where C > n_sigma rms), run_arcsec (longest such range) and contrast C(r)."""
+    valid rings where C > n_sigma rms), run_arcsec (longest such range), contrast C(r), and
+    resolved / status: no valid ring (a disc smaller than the beam) gives detected False, fraction 0,
+    resolved False and status NOT_RESOLVED (never NaN, never an exception)."""
     c = arm_contrast(image, rings)
     above = np.where(rings.valid, np.nan_to_num(c, nan=-np.inf) > n_sigma * rms, False)
     run = _longest_run(above) * rings.step
-    n_valid = max(int(rings.valid.sum()), 1)
-    return {"detected": run >= rings.beam_fwhm - 1e-12, "fraction": above.sum(axis=-1) / n_valid,
-            "run_arcsec": run, "contrast": c}
+    n_valid = int(rings.valid.sum())
+    return {"detected": run >= rings.beam_fwhm - 1e-12, "fraction": above.sum(axis=-1) / max(n_valid, 1),
+            "run_arcsec": run, "contrast": c, "resolved": n_valid > 0,
+            "status": "ok" if n_valid > 0 else NOT_RESOLVED}
 
 
 # -------------------------------------------------------------------------- calibration

@@ -399,6 +399,7 @@ def detect_batch(scene: MapScene, mdot_msun_yr, r_out_au, t_irr_k=0.0, *, mstar_
     res["rms_jy_beam"] = np.full(B, scene.rms_jy_beam)
     res["arm_detected"] = np.zeros(B, bool)
     res["arm_fraction"] = np.full(B, np.nan)
+    res["resolved"] = np.ones(B, bool)  # False: no contrast ring at this beam (detect.NOT_RESOLVED)
     if arm_check:
         for i in range(B):
             if not flags["has_disc"][i]:
@@ -408,6 +409,7 @@ def detect_batch(scene: MapScene, mdot_msun_yr, r_out_au, t_irr_k=0.0, *, mstar_
             chk = detect.spiral_check(out["noisy"][i], rings, scene.rms_jy_beam)
             res["arm_detected"][i] = bool(chk["detected"])
             res["arm_fraction"][i] = float(chk["fraction"])
+            res["resolved"][i] = bool(chk["resolved"])
     res.update({k: v for k, v in flags.items() if k != "has_disc"})
     status = np.where(flags["has_disc"], 0, 1).astype(np.int32)
     for k in res:

@@ -567,6 +567,68 @@ def solve_disc(
     return DiscProfile(**fields, **scalars)
 
 
+@dataclasses.dataclass(frozen=True)
+class SolutionReport:
+    """Whether ``solve_disc`` found the disc: status 'ok' (a root at every radius), 'partial' (no
+    root at ``n_no_root`` of ``n_radii`` radii, in ``no_root_ranges_au``; the fields are 0 there)
+    or 'none' (no root at any radius: there is no disc); ``message`` says so in one line."""
+
+    status: str
+    n_radii: int
+    n_no_root: int
+    no_root_ranges_au: tuple
+    message: str
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def has_solution(profile: DiscProfile) -> jax.Array:
+    """(batch,) True where the disc has a root at some radius (jit-safe; solution_report for one disc)."""
+    return jnp.any(profile.status != STATUS_NO_ROOT, axis=-1)
+
+
+def solution_report(profile: DiscProfile) -> SolutionReport:
+    """Flag a single disc (radius axis only) with no solution anywhere, or only in part.
+
+    A radius has no solution (STATUS_NO_ROOT) when no T in the solver's search range
+    [max(T_irr, t_min), t_max] makes the Q = 2 disc carry the imposed Mdot: Mdot(T) = 3 pi alpha cs^2
+    Sigma / Omega is too small even at the top of the range, or too large at its bottom (Mdot below
+    ~1e-9 Msun/yr with T_irr = 0: the disc would have to be colder than 1 K)."""
+    st = np.asarray(profile.status)
+    if st.ndim != 1:
+        raise ValueError(f"solution_report: one disc at a time (status shape {st.shape}); has_solution for batches")
+    r_au = np.asarray(profile.r) / const.AU
+    bad = st == STATUS_NO_ROOT
+    n, nb = int(st.size), int(bad.sum())
+    ranges = []
+    k = 0
+    while k < n:
+        if bad[k]:
+            j = k
+            while j + 1 < n and bad[j + 1]:
+                j += 1
+            ranges.append((float(r_au[k]), float(r_au[j])))
+            k = j + 1
+        else:
+            k += 1
+    mdot = float(np.asarray(profile.mdot)) / const.MSUN_PER_YR
+    mstar = float(np.asarray(profile.mstar)) / const.M_SUN
+    t_irr = float(np.asarray(profile.t_irr))
+    where = f"Mdot = {mdot:.3g} Msun/yr, M* = {mstar:.3g} Msun, T_irr = {t_irr:g} K"
+    span = ", ".join(f"{a:.3g}-{b:.3g} au" if a != b else f"{a:.3g} au" for a, b in ranges)
+    if nb == 0:
+        return SolutionReport("ok", n, 0, (), f"a solution at all {n} radii")
+    if nb == n:
+        return SolutionReport("none", n, nb, tuple(ranges), (
+            f"no solution: no Q = 2 disc carries {where} at any of the {n} radii ({span}); "
+            "the imposed Mdot is outside what a self-gravitating disc can carry in the solver's temperature range"
+            + (" (raise the Mdot or give T_irr > 0)" if t_irr == 0 and mdot < 1e-6 else "")))
+    return SolutionReport("partial", n, nb, tuple(ranges), (
+        f"partial solution: no Q = 2 disc carries {where} at {nb} of {n} radii ({span}; Sigma = 0 there)"))
+
+
 def disc_mass(profile: DiscProfile) -> jax.Array:
     """Disc mass [g] = int 2 pi r Sigma dr = int 2 pi r^2 Sigma d ln r (trapezoid on the log grid)."""
     f = 2.0 * math.pi * profile.r**2 * profile.sigma

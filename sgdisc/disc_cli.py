@@ -10,18 +10,34 @@ import math
 import os
 
 
-def enable_compilation_cache() -> None:
-    """Persist XLA executables between runs so that a repeated CLI call skips compilation."""
+def compilation_cache_dir():
+    """Where the persistent XLA cache lives: ``$SGDISC_JAX_CACHE`` or ``~/.cache/sgdisc/jax``;
+    None when ``SGDISC_NO_COMPILE_CACHE`` is set to a non-empty value other than 0."""
+    if os.environ.get("SGDISC_NO_COMPILE_CACHE", "").strip() not in ("", "0"):
+        return None
+    return os.environ.get("SGDISC_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "sgdisc", "jax"))
+
+
+def enable_compilation_cache():
+    """Persist XLA executables between runs so that a repeated CLI call skips compilation
+    (every program is stored: min compile time 0 s, no minimum entry size). Returns the cache
+    directory, or None when the cache is off (``SGDISC_NO_COMPILE_CACHE=1``) or unusable."""
     import jax
 
-    cache = os.environ.get("SGDISC_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "sgdisc", "jax"))
+    cache = compilation_cache_dir()
+    if cache is None:
+        return None
     try:
         os.makedirs(cache, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
     except (OSError, AttributeError):  # read-only home or an older jax: run uncached
-        pass
+        return None
+    return cache
+
+
+MAX_N_RADII = 100_000
 
 
 def _finite(name: str, value: float) -> float:
@@ -38,6 +54,8 @@ def _common(p):
     p.add_argument("--alpha-visc", type=float, default=0.01, help="non-gravitational alpha (default 0.01)")
     p.add_argument("--preset", default="physical", help="physical (default) or hall2016")
     p.add_argument("--n-radii", type=int, default=256, help="radii, log-spaced r_in..r_out (default 256)")
+    p.add_argument("--allow-partial", action="store_true",
+                   help="print a disc that has no solution at some radii (exit 0) instead of refusing it (exit 2)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
 
 
@@ -58,8 +76,12 @@ def _kwargs(args):
     for name in ("r_out", "mstar", "t_irr", "alpha_visc"):
         _finite(name, getattr(args, name))
     r_in = DEFAULT_R_IN_AU if args.r_in is None else _finite("r_in", args.r_in)
-    if args.n_radii < 2:
-        raise ValueError("n_radii must be >= 2")
+    if not 2 <= args.n_radii <= MAX_N_RADII:
+        raise ValueError(f"--n-radii: must lie in [2, {MAX_N_RADII}] (Delta ln r = 1e-4 over 1-1e4 au at the top), "
+                         f"got {args.n_radii}")
+    from .plan import plan_disc_cli
+
+    plan_disc_cli(1, args.n_radii)  # refused in one line over the memory limit
     return dict(mstar=args.mstar, t_irr=args.t_irr, r_in=r_in, alpha_visc=args.alpha_visc,
                 preset=args.preset, n_radii=args.n_radii), r_in
 
@@ -69,11 +91,15 @@ def run_disc(args) -> int:
     import numpy as np
 
     from . import constants as const
-    from .disc import STATUS_NAMES, disc_mass, fragmentation_radius, fragments, solve_disc
+    from .disc import STATUS_NAMES, disc_mass, fragmentation_radius, fragments, solution_report, solve_disc
 
     _finite("mdot", args.mdot)
     kw, r_in = _kwargs(args)
     prof = solve_disc(args.mdot, args.r_out, **kw)
+    sol = solution_report(prof)
+    if sol.status == "none" or (sol.status == "partial" and not args.allow_partial):
+        raise ValueError(f"--mdot: {sol.message}" + ("; --allow-partial prints it anyway" if sol.status == "partial"
+                                                     else ""))
     m = float(disc_mass(prof)) / const.M_SUN
     frag = bool(fragments(prof))
     r_frag = float(fragmentation_radius(prof)) / const.AU if frag else None
@@ -94,6 +120,8 @@ def run_disc(args) -> int:
         "alpha_grav_max": float(np.max(np.asarray(prof.alpha_grav))),
         "n_radii": args.n_radii,
         "status_counts": counts,
+        "solution": sol.status,
+        "no_root_ranges_au": [list(r) for r in sol.no_root_ranges_au],
     }
     if args.json:
         print(json.dumps(out))
@@ -106,6 +134,8 @@ def run_disc(args) -> int:
     print(f"  alpha_max      {out['alpha_max']:.3g}   (alpha_grav max {out['alpha_grav_max']:.3g}; "
           f"spiral amplitude alpha_grav^1/2 up to {math.sqrt(max(out['alpha_grav_max'], 0.0)):.3g})")
     print("  radii by status: " + ", ".join(f"{k} {v}" for k, v in counts.items() if v))
+    if not sol.ok:
+        print(f"  WARNING: {sol.message}")
     print(f"  {'r [au]':>9} {'Sigma [g/cm2]':>14} {'T [K]':>9} {'tau':>10} {'beta':>10} {'alpha':>9}  status")
     for i in np.unique(np.linspace(0, len(r_au) - 1, 9).astype(int)):
         print(f"  {r_au[i]:9.3g} {float(prof.sigma[i]):14.4g} {float(prof.temperature[i]):9.4g} "
@@ -121,6 +151,12 @@ def run_max_mdot(args) -> int:
     value, status = max_mdot(args.r_out, **kw)
     value, status = float(value), int(status)
     note = {0: "ok", 1: "fragments at every Mdot in range", 2: "no fragmentation in range"}[status]
+    if status != 0:  # no Mdot_max: one line, exit 2 (the --json object says the same)
+        lo, hi = 1e-12, 1e-2
+        raise ValueError(f"--r-out: no Mdot_max for R_out = {args.r_out:g} au, M* = {args.mstar:g} Msun, "
+                         f"T_irr = {args.t_irr:g} K ({args.preset}): the disc "
+                         + (f"fragments already at Mdot = {lo:g} Msun/yr" if status == 1 else
+                            f"does not fragment up to Mdot = {hi:g} Msun/yr") + " (the search range)")
     if args.json:
         print(json.dumps({"mdot_max_msun_yr": value if math.isfinite(value) else None, "status": note,
                           "r_out_au": args.r_out, "r_in_au": r_in, "mstar_msun": args.mstar,

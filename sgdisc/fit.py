@@ -196,8 +196,25 @@ def write_vis_data(path, data: VisData) -> None:
              sigma=np.asarray(data.sigma), freq_ghz=float(data.freq_ghz))
 
 
+def _is_fits(path) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(9) == b"SIMPLE  ="
+    except OSError:
+        return False
+
+
 def read_vis_data(path) -> VisData:
-    """Read a visibility .npz (keys u, v, vis, sigma, freq_ghz; see :func:`write_vis_data`)."""
+    """Read visibilities: a .npz (keys u, v, vis, sigma, freq_ghz; see :func:`write_vis_data`) or a
+    random-groups UVFITS file (``sgdisc observe --vis-out``, ``sgdisc run``'s vis_<tag>.uvfits, or
+    CASA's exportuvfits of a one-channel continuum MS; read by :func:`sgdisc.observe.uvfits.read_uvfits`,
+    which turns its uvw and weights into sgdisc's u, v [lambda] and sigma per part of Stokes I)."""
+    if _is_fits(path):
+        from .observe.uvfits import read_uvfits
+
+        t = read_uvfits(path)
+        return VisData(u=np.asarray(t.u, float), v=np.asarray(t.v, float), vis=np.asarray(t.vis, np.complex128),
+                       sigma=np.asarray(t.sigma, float), freq_ghz=float(t.freq_ghz))
     try:
         with np.load(path) as d:
             missing = [k for k in ("u", "v", "vis", "sigma", "freq_ghz") if k not in d]

@@ -37,9 +37,11 @@ def add_parser(sub) -> None:
     p = sub.add_parser("fit", help="fit the self-gravitating disc model to an observed image or visibilities")
     p.add_argument("obs", help="observed image FITS (Jy/beam, as written by 'sgdisc run' / 'sgdisc observe')")
     p.add_argument("--config", required=True, help="scene TOML ('sgdisc run' tables plus an optional [fit] table)")
-    p.add_argument("--uv", default=None, help="visibilities .npz (u, v [lambda], vis, sigma, freq_ghz): fit in the uv plane")
+    p.add_argument("--uv", default=None, help="visibilities: .npz (u, v [lambda], vis, sigma, freq_ghz) or .uvfits: fit in the uv plane")
     p.add_argument("--out", default="fit", help="output directory (default fit/)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--max-memory-gb", type=float, default=None,
+                   help="memory limit of the fit's plan [GiB] (default: half of this machine's memory)")
     p.set_defaults(func=run_fit)
 
 
@@ -160,6 +162,10 @@ def run_fit(args) -> int:
             log("  note: the image is a CLEANed interferometer image; the image loss assumes beam-correlated "
                 "noise and no missing short spacings (pass --uv VIS.npz for the exact likelihood)")
     prob = build_problem(cfg, opts, data)
+    from .plan import default_limits, plan_fit
+
+    plan_fit(prob.model.grid.npix, prob.model.grid.n_sub, len(prob.free), prob.n_data,  # one line over the limit
+             limits=default_limits(getattr(args, "max_memory_gb", None)))
     log(f"sgdisc fit: {prob.kind} loss, {prob.n_data} data, free {', '.join(prob.free)}, m in {opts['m']}, "
         f"{opts['n_starts']} starts, solver {opts['solver']}; model grid {prob.model.grid.npix}^2 x "
         f"{prob.model.grid.pixel_arcsec:.4g}\"")

@@ -23,6 +23,7 @@ import copy
 import dataclasses
 import json
 import math
+import os
 import pathlib
 import time
 import tomllib
@@ -30,11 +31,13 @@ import tomllib
 import numpy as np
 
 __all__ = ["DEFAULT_CONFIG", "default_config", "load_config", "validate_config", "choose_fidelity", "run",
-           "PAPER_PWV_MM"]
+           "PAPER_PWV_MM", "run_id", "RANGES"]
 
-# Hall et al. 2016 ch. 7: PWV per band centre [mm] (sgdisc.observe.PAPER_BANDS)
+# Hall et al. 2016 ch. 7: PWV per band centre [mm] (sgdisc.observe.PAPER_BANDS); "paper" applies a band's
+# value to every frequency in that ALMA band (pwv_for)
 PAPER_PWV_MM = {220.0: 2.784, 345.0: 1.262, 460.0: 1.262, 680.0: 0.472}
-DEFAULT_PWV_MM = 1.262  # for frequencies the paper did not use
+DEFAULT_PWV_MM = 1.262  # for bands the paper did not use
+MIN_FREQ_SEPARATION_GHZ = 1.0  # two scene frequencies closer than this are one observation (continuum 7.5 GHz wide)
 
 DEFAULT_CONFIG = {
     "fidelity": "auto",
@@ -47,7 +50,10 @@ DEFAULT_CONFIG = {
     "rt": {"temperature": "semi-analytic", "n_photons": 100000},
     "scene": {"freq_ghz": [220.0, 680.0], "distance_pc": 140.0, "inclination_deg": 0.0, "pa_deg": 0.0,
               "array": "C40-8", "time_s": 3600.0, "pwv_mm": "paper", "dec_deg": -24.0,
-              "weighting": "briggs:0.5", "mode": "auto"},
+              "weighting": "briggs:0.5", "mode": "auto", "allow_any_frequency": False, "trx": "casa6.7",
+              "clean_threshold_rms": 3.0, "clean_niter": 100000, "clean_mask_arcsec": "auto",
+              "deconvolver": "hogbom", "scales": [0.0, 1.0, 3.0], "cyclefactor": 1.0},
+    "detect": {"blind": True, "n_null": 200, "n_real": 100},
     "output": {"dir": "sgdisc_run"},
 }
 TOP_LEVEL = ("fidelity", "seed")
@@ -104,23 +110,49 @@ def _str(where, v):
     return v
 
 
+# Physical ranges [lo, hi] of the numeric keys (issue 14: every key bounded; the plan (sgdisc.plan) bounds
+# the cost of what remains). Protostars: brown-dwarf to B-star masses, radii and T_eff; accretion rates from
+# a quiescent T Tauri disc to above an FU Ori outburst; irradiation below dust sublimation (~1500 K).
+RANGES = {
+    ("star", "mass_msun"): (0.05, 20.0), ("star", "radius_rsun"): (0.1, 100.0), ("star", "teff_k"): (1000.0, 50000.0),
+    ("disc", "mdot_msun_yr"): (1e-12, 1e-2), ("disc", "r_out_au"): (0.1, 1e4), ("disc", "r_in_au"): (0.01, 1e3),
+    ("disc", "t_irr_k"): (0.0, 1500.0), ("disc", "alpha_visc"): (0.0, 1.0),
+    ("spiral", "a_au"): (1e-3, 1e4), ("spiral", "b"): (1e-3, 10.0), ("spiral", "m"): (1, 100),
+    ("dust", "a_max_um"): (0.1, 1e5),
+    ("rt", "n_photons"): (1000, 10**10),
+    # 1 pc: the nearest stars; 1e5 pc: beyond the Local Group a disc is a point at any ALMA beam
+    ("scene", "distance_pc"): (1.0, 1e5),
+    # 10 s: one integration; one day: the source sets below 20 deg elevation long before
+    ("scene", "time_s"): (10.0, 86400.0),
+    ("scene", "pa_deg"): (-360.0, 360.0),
+    ("scene", "trx"): (1.0, 1e5),
+}
+
+
+def _ranged(section, key, v, **kw):
+    lo, hi = RANGES[(section, key)]
+    return _num(f"{section}.{key}", v, lo=lo, hi=hi, **kw)
+
+
 def _check_value(section, key, v, cfg):
     w = f"{section}.{key}"
     if section == "star":
-        return _num(w, v, positive=True)
+        return _ranged(section, key, v)
     if section == "disc":
         if key == "preset":
             return _choice(w, v, ("physical", "hall2016"))
-        if key in ("t_irr_k", "alpha_visc"):
-            return _num(w, v, nonneg=True)
+        if (section, key) in RANGES:
+            return _ranged(section, key, v)
         return _num(w, v, positive=True)
     if section == "spiral":
         if key == "m":
             if v == "auto":
                 return v
-            return _num(w, v, integer=True, lo=1)
+            return _ranged(section, key, v, integer=True)
         if key == "amplitude":
             return _choice(w, v, ("alpha", "beta", "fixed_beta"))
+        if (section, key) in RANGES:
+            return _ranged(section, key, v)
         return _num(w, v, positive=True)
     if section == "dust":
         if key == "trapping":
@@ -129,17 +161,27 @@ def _check_value(section, key, v, cfg):
             return v
         if key == "n_sizes":
             return _num(w, v, integer=True, lo=1, hi=200)
+        if (section, key) in RANGES:
+            return _ranged(section, key, v)
         return _num(w, v, positive=True)
     if section == "rt":
         if key == "temperature":
             return _choice(w, v, TEMPERATURES)
-        return _num(w, v, integer=True, lo=1000)
+        return _ranged(section, key, v, integer=True)
     if section == "scene":
         if key == "freq_ghz":
             vals = v if isinstance(v, list) else [v]
             if not vals:
                 raise ValueError(f"{w}: must list at least one frequency")
             return [_num(f"{w}[{i}]", x, lo=35.0, hi=950.0) for i, x in enumerate(vals)]
+        if key == "allow_any_frequency":
+            if not isinstance(v, bool):
+                raise ValueError(f"{w}: must be true or false, got {v!r}")
+            return v
+        if key == "trx":
+            if isinstance(v, str):
+                return _choice(w, v, ("casa6.7", "casa4"))
+            return _ranged(section, key, v)
         if key == "pwv_mm":
             if v == "paper":
                 return v
@@ -149,17 +191,47 @@ def _check_value(section, key, v, cfg):
         if key == "inclination_deg":
             return _num(w, v, lo=0.0, hi=89.0)
         if key == "pa_deg":
-            return _num(w, v)
+            return _ranged(section, key, v)
         if key == "dec_deg":
             return _num(w, v, lo=-90.0, hi=90.0)
         if key in ("array", "weighting"):
             return _str(w, v)
         if key == "mode":
             return _choice(w, v, ("auto", "beam", "uv"))
+        if key == "clean_threshold_rms":  # CLEAN threshold in units of the thermal RMS (sgdisc.observe.Scene)
+            return _num(w, v, lo=1.0)
+        if key == "clean_niter":
+            return _num(w, v, integer=True, lo=1)
+        if key == "clean_mask_arcsec":
+            return v if v == "auto" else _num(w, v, positive=True)
+        if key == "deconvolver":
+            return _choice(w, v, ("hogbom", "multiscale"))
+        if key == "scales":
+            vals = v if isinstance(v, list) else [v]
+            if not vals:
+                raise ValueError(f"{w}: must list at least one scale (beam FWHMs, 0 = point)")
+            return [_num(f"{w}[{i}]", x, nonneg=True) for i, x in enumerate(vals)]
+        if key == "cyclefactor":
+            return _num(w, v, positive=True)
+        if (section, key) in RANGES:
+            return _ranged(section, key, v)
         return _num(w, v, positive=True)
+    if section == "detect":  # the blind search (sgdisc.blind)
+        if key == "blind":
+            if not isinstance(v, bool):
+                raise ValueError(f"{w}: must be true or false, got {v!r}")
+            return v
+        if key == "n_null":
+            return _num(w, v, integer=True, lo=20, hi=100000)
+        return _num(w, v, integer=True, lo=0, hi=100000)  # n_real
     if section == "output":
         return _str(w, v)
     raise ValueError(f"{w}: unknown key")  # pragma: no cover
+
+
+def _keyname(k) -> str:
+    """A key as a message shows it: plain if it is a name, else quoted (one line, whatever it holds)."""
+    return k if isinstance(k, str) and k.replace("-", "_").isidentifier() and k.isascii() else repr(k)
 
 
 def validate_config(doc: dict) -> dict:
@@ -172,31 +244,75 @@ def validate_config(doc: dict) -> dict:
             if k == "fidelity":
                 cfg[k] = _choice("fidelity", v, FIDELITIES)
             else:
-                cfg[k] = _num("seed", v, integer=True, nonneg=True)
+                cfg[k] = _num("seed", v, integer=True, nonneg=True, hi=2**32 - 1)
             continue
         if k not in DEFAULT_CONFIG:
-            raise ValueError(f"{k}: unknown key (allowed: {', '.join(list(TOP_LEVEL) + [s for s in DEFAULT_CONFIG if s not in TOP_LEVEL])})")
+            raise ValueError(f"{_keyname(k)}: unknown key (allowed: {', '.join(list(TOP_LEVEL) + [s for s in DEFAULT_CONFIG if s not in TOP_LEVEL])})")
         if not isinstance(v, dict):
             raise ValueError(f"{k}: must be a table [{k}]")
         for kk, vv in v.items():
             if kk not in DEFAULT_CONFIG[k]:
-                raise ValueError(f"{k}.{kk}: unknown key (allowed in [{k}]: {', '.join(DEFAULT_CONFIG[k])})")
+                raise ValueError(f"{k}.{_keyname(kk)}: unknown key (allowed in [{k}]: {', '.join(DEFAULT_CONFIG[k])})")
             cfg[k][kk] = _check_value(k, kk, vv, cfg)
     d = cfg["disc"]
     if d["r_out_au"] <= d["r_in_au"]:
         raise ValueError(f"disc.r_out_au: must exceed disc.r_in_au ({d['r_in_au']:g}), got {d['r_out_au']:g}")
+    _check_frequencies(cfg["scene"])
     pw = cfg["scene"]["pwv_mm"]
     if isinstance(pw, list) and len(pw) != len(cfg["scene"]["freq_ghz"]):
         raise ValueError(f"scene.pwv_mm: {len(pw)} values for {len(cfg['scene']['freq_ghz'])} frequencies")
     # scene-level checks by the observe stage (array name, weighting, band range)
     for f in cfg["scene"]["freq_ghz"]:
         try:
-            _scene(cfg, f)
+            sc = _scene(cfg, f)
+            _check_sky(sc)
         except ValueError as exc:
             msg = str(exc)
-            key = next((k for k in ("array", "weighting", "dec_deg", "time_s", "pwv_mm") if k in msg), "freq_ghz")
+            found = [(msg.find(k), k) for k in ("array", "weighting", "dec_deg", "time_s", "pwv_mm", "freq_ghz", "trx")
+                     if k in msg]
+            key = min(found)[1] if found else "freq_ghz"  # the key the message names first
             raise ValueError(f"scene.{key}: {msg}") from None
     return cfg
+
+
+def _check_sky(sc) -> None:
+    """T_sys at the source's transit elevation: refuses an opaque atmosphere (noise.TAU_MAX) before any work."""
+    from .observe import noise
+    from .observe.arrays import ALMA_LATITUDE_DEG
+
+    from .observe.atmosphere import atm_table
+    from .observe.simulate import MIN_ELEVATION_DEG
+
+    el_min = max(MIN_ELEVATION_DEG, math.degrees(math.asin(1.0 / float(atm_table()["airmass"][-1]))))
+    el = 90.0 - abs(sc.dec_deg - ALMA_LATITUDE_DEG)
+    if el < el_min:
+        raise ValueError(f"dec_deg = {sc.dec_deg:g}: the source transits at {el:.3g} deg elevation at ALMA, below "
+                         f"{el_min:.3g} deg (the lowest the noise model covers)")
+    noise.system_temperature(sc.freq_ghz, sc.pwv_mm, el, sc.trx)
+
+
+def _check_frequencies(sc: dict) -> None:
+    """Each frequency inside an ALMA band (unless ``allow_any_frequency`` with a receiver temperature
+    ``trx`` in K); no two closer than MIN_FREQ_SEPARATION_GHZ or with the same output tag f"{f:g}GHz"."""
+    from .observe import noise
+
+    freqs = sc["freq_ghz"]
+    if sc["allow_any_frequency"] and isinstance(sc["trx"], str):
+        raise ValueError("scene.allow_any_frequency: needs a receiver temperature scene.trx in K (the CASA tables "
+                         f"{sc['trx']!r} hold ALMA's receivers only)")
+    if not sc["allow_any_frequency"]:
+        for i, f in enumerate(freqs):
+            try:
+                noise.check_in_band(f, hint="set scene.allow_any_frequency = true and scene.trx in K to observe "
+                                            "anyway")
+            except ValueError as exc:
+                raise ValueError(f"scene.freq_ghz[{i}]: {exc}") from None
+    for i, f in enumerate(freqs):
+        for j in range(i):
+            g = freqs[j]
+            if abs(f - g) < MIN_FREQ_SEPARATION_GHZ or f"{f:g}" == f"{g:g}":
+                raise ValueError(f"scene.freq_ghz: {g!r} and {f!r} GHz are the same observation (closer than "
+                                 f"{MIN_FREQ_SEPARATION_GHZ:g} GHz; outputs are tagged {f:g}GHz); list each once")
 
 
 def read_toml(source) -> dict:
@@ -218,8 +334,12 @@ def load_config(source) -> dict:
 def pwv_for(freq_ghz, pwv_mm, freqs=None) -> float:
     """PWV [mm] of one frequency from a ``scene.pwv_mm`` setting: "paper" (Hall et al. 2016's
     value per band, DEFAULT_PWV_MM elsewhere), one number, or a list matching ``freqs``."""
-    if pwv_mm == "paper":
-        return PAPER_PWV_MM.get(float(freq_ghz), DEFAULT_PWV_MM)
+    if pwv_mm == "paper":  # by ALMA band: 230 GHz is observed with band 6's 2.784 mm, like 220 GHz
+        from .observe.noise import alma_band
+
+        band = alma_band(freq_ghz)
+        by_band = {alma_band(f): p for f, p in PAPER_PWV_MM.items()}
+        return by_band.get(band, DEFAULT_PWV_MM) if band is not None else DEFAULT_PWV_MM
     if isinstance(pwv_mm, list):
         return pwv_mm[list(freqs).index(freq_ghz)]
     return float(pwv_mm)
@@ -234,7 +354,12 @@ def _scene(cfg, freq, mode=None):
 
     s = cfg["scene"]
     return Scene(freq_ghz=freq, array=s["array"], time_s=s["time_s"], pwv_mm=_pwv(cfg, freq), dec_deg=s["dec_deg"],
-                 weighting=s["weighting"], mode=mode or s["mode"], distance_pc=s["distance_pc"])
+                 weighting=s["weighting"], mode=mode or s["mode"], distance_pc=s["distance_pc"],
+                 trx=s.get("trx", "casa6.7"), clean_threshold_rms=s.get("clean_threshold_rms", 3.0),
+                 clean_niter=s.get("clean_niter", 100000),
+                 clean_mask_arcsec=None if s.get("clean_mask_arcsec", "auto") == "auto" else s["clean_mask_arcsec"],
+                 deconvolver=s.get("deconvolver", "hogbom"), scales=tuple(s.get("scales", (0.0, 1.0, 3.0))),
+                 cyclefactor=s.get("cyclefactor", 1.0))
 
 
 # ------------------------------------------------------------------------------ fidelity
@@ -451,34 +576,142 @@ def _contour_levels(peak, rms):
     return [3 * rms * k for k in range(1, n + 1, step)]
 
 
-def _preview(path, sky, obs, pixel_arcsec, rms, beam, title):
-    from matplotlib.figure import Figure  # no pyplot: the caller's matplotlib backend is left alone
+def _jsonable(d):
+    """A copy of a (nested) dict of scalars / small arrays that json can write (None stays None)."""
+    if d is None:
+        return None
+    if isinstance(d, dict):
+        return {str(k): _jsonable(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [_jsonable(v) for v in d]
+    if isinstance(d, np.ndarray):
+        return d.tolist() if d.size <= 64 else f"array{list(d.shape)}"
+    if isinstance(d, (np.floating, np.integer, np.bool_)):
+        return d.item()
+    return d
 
-    fig = Figure(figsize=(10, 4.6))
-    ax = fig.subplots(1, 2)
-    for a, img, lab in ((ax[0], sky * 1e3, "sky model [mJy/pixel]"), (ax[1], obs * 1e3, "observed [mJy/beam]")):
-        n = img.shape[0]
-        h = n * pixel_arcsec / 2
-        ext = (h, -h, -h, h)
-        im = a.imshow(img, origin="lower", extent=ext, cmap="inferno",
-                      vmin=0 if lab.startswith("sky") else None)
-        fig.colorbar(im, ax=a, fraction=0.046, label=lab)
-        a.set_xlabel("ΔRA [arcsec]")
-        a.set_ylabel("ΔDec [arcsec]")
-    lev = _contour_levels(float(np.max(obs)), rms)
-    n = obs.shape[0]
-    h = n * pixel_arcsec / 2
-    if lev:
-        ax[1].contour(obs * 1e3, levels=np.array(lev) * 1e3, colors="w", linewidths=0.5, origin="lower",
-                      extent=(h, -h, -h, h))
+
+def _sigma_image(obs, r_out_arcsec: float) -> float:
+    """sigma of the image actually made [Jy/beam]: the observation's ``sigma_image_jy_beam`` when the
+    observe stage measured it; beam mode, the thermal RMS; else the RMS of the restored image
+    outside 1.2 disc radii (and inside the inner 90 % of the field, away from the edges)."""
+    v = obs.extras.get("sigma_image_jy_beam")
+    if v is not None and np.isfinite(v) and v > 0:
+        return float(v)
+    if obs.mode == "beam":  # beam mode: the image noise is the thermal, beam-correlated noise itself
+        return float(obs.rms_jy_beam)
+    n = obs.image.shape[0]
+    c = (n - 1) / 2.0
+    y, x = np.mgrid[:n, :n]
+    r = np.hypot(y - c, x - c) * obs.pixel_arcsec
+    off = (r > 1.2 * r_out_arcsec) & (r < 0.45 * n * obs.pixel_arcsec)
+    if off.sum() < 100:
+        return float(obs.rms_jy_beam)
+    return float(np.std(obs.image[off]))
+
+
+def _blind(obs, sky, sky_null, scene, cov, s, r_edge_au, opts, key):
+    """The blind search (sgdisc.blind) on this observation; (BlindResult, extras)."""
+    from . import blind
+    from .observe.simulate import make_beam_observer
+
+    r_out = r_edge_au / s["distance_pc"]
+    fwhm = float(np.sqrt(obs.beam.bmaj * obs.beam.bmin))
+    kw = dict(n_null=int(opts["n_null"]), n_real=int(opts["n_real"]))
+    if obs.mode == "uv":
+        w = obs.extras.get("weights")
+        if w is None:
+            from .observe.simulate import _weights
+
+            w = _weights(cov, scene, obs.image.shape[0], sky.pixel_arcsec)
+        return blind.observer_search_uv(sky, sky_null, scene, cov, np.asarray(w), obs.extras["vis"], key,
+                                        s["inclination_deg"], s["pa_deg"], r_out, fwhm, **kw)
+    fn, _ = make_beam_observer(scene, sky.npix, sky.pixel_arcsec, cov)
+    return blind.observer_search_beam(fn, sky.image, sky_null, obs.image, key, sky.pixel_arcsec,
+                                      s["inclination_deg"], s["pa_deg"], r_out, fwhm, **kw)
+
+
+def _verdict(res) -> str:
+    """One line: the blind search's verdict."""
+    if res is None:
+        return "blind search off"
+    if res.status != "ok":
+        return f"{res.status} ({res.method})"
+    return (f"{'DETECTED' if res.detected else 'not detected'}: statistic {res.statistic:.3g}, FAP "
+            f"{res.false_alarm_probability:.2g} (threshold {res.fap_threshold:g}, 3 sigma), best m = {res.best_m}; "
+            f"p_detected = {res.p_detected:.2f} +- {res.p_detected_error:.2f} ({res.n_real} realisations, "
+            f"{res.n_null} null)")
+
+
+def _residual_map(obs, sky_null, blind_ex, scene, geom_sky):
+    """Image minus the axisymmetric model, for the preview: uv mode, the dirty image of the residual
+    visibilities V - V_axi (the blind search's fit); beam mode, the image minus its ring average."""
+    fn = blind_ex.get("residual_fn") if blind_ex else None
+    if fn is None:
+        return None
+    if obs.mode == "uv":
+        return fn(obs.extras["vis"], obs.image.shape[0])
+    return fn(obs.image)
+
+
+def _preview(path, sky, obs, pixel_arcsec, rms, beam, title, residual=None, verdict=None, r_out_arcsec=None):
+    """Three panels as the paper's figures would look: the sky model on an asinh stretch (spirals
+    visible), the observed image with +-3 sigma_image contours, the residual map (image minus the
+    axisymmetric model) with +-3 sigma contours and the blind search's verdict."""
+    from matplotlib.figure import Figure  # no pyplot: the caller's matplotlib backend is left alone
     from matplotlib.patches import Ellipse
 
-    ax[1].add_patch(Ellipse((0.8 * h, -0.8 * h), beam.bmin, beam.bmaj, angle=-beam.bpa, color="c"))
-    ax[1].set_title(f"contours: 3σ multiples (σ = {rms * 1e6:.3g} µJy/beam)", fontsize=9)
-    fig.suptitle(title, fontsize=10)
+    npan = 3 if residual is not None else 2
+    fig = Figure(figsize=(5.0 * npan, 4.9))
+    ax = fig.subplots(1, npan)
+    n_sky, n_obs = sky.shape[0], obs.shape[0]
+    hs, ho = n_sky * pixel_arcsec / 2, n_obs * pixel_arcsec / 2
+    zoom = min(ho, 1.25 * r_out_arcsec) if r_out_arcsec else ho
+    img = sky * 1e3
+    soft = max(float(np.percentile(img[img > 0], 50)) * 0.1, 1e-30) if np.any(img > 0) else 1.0
+    im = ax[0].imshow(np.arcsinh(img / soft), origin="lower", extent=(hs, -hs, -hs, hs), cmap="inferno")
+    cb = fig.colorbar(im, ax=ax[0], fraction=0.046)
+    cb.set_label(f"asinh(I / {soft:.2g} mJy/pixel)")
+    ax[0].set_title("sky model (asinh stretch)", fontsize=9)
+    im = ax[1].imshow(obs * 1e3, origin="lower", extent=(ho, -ho, -ho, ho), cmap="inferno")
+    fig.colorbar(im, ax=ax[1], fraction=0.046, label="observed [mJy/beam]")
+    lev = _contour_levels(float(np.max(obs)), rms)
+    if lev:
+        ax[1].contour(obs * 1e3, levels=np.array(lev) * 1e3, colors="w", linewidths=0.4, origin="lower",
+                      extent=(ho, -ho, -ho, ho))
+    if rms > 0:
+        ax[1].contour(obs * 1e3, levels=[-3 * rms * 1e3], colors="c", linewidths=0.5, linestyles="--",
+                      origin="lower", extent=(ho, -ho, -ho, ho))
+    ax[1].set_title(f"observed; contours -3σ (cyan), 3σ multiples (σ_image = {rms * 1e6:.3g} µJy/beam)", fontsize=8)
+    if residual is not None:
+        off = np.ones(residual.shape, bool)
+        if r_out_arcsec:
+            c = (residual.shape[0] - 1) / 2.0
+            yy, xx = np.mgrid[:residual.shape[0], :residual.shape[1]]
+            rr = np.hypot(yy - c, xx - c) * pixel_arcsec
+            off = (rr > 1.2 * r_out_arcsec) & (rr < 0.45 * residual.shape[0] * pixel_arcsec)
+        sr = float(np.std(residual[off])) if off.sum() > 100 else float(np.std(residual))
+        vmax = float(np.max(np.abs(residual))) * 1e3 or 1.0
+        im = ax[2].imshow(residual * 1e3, origin="lower", extent=(ho, -ho, -ho, ho), cmap="RdBu_r", vmin=-vmax,
+                          vmax=vmax)
+        fig.colorbar(im, ax=ax[2], fraction=0.046, label="residual [mJy/beam]")
+        if sr > 0:
+            ax[2].contour(residual * 1e3, levels=[-3 * sr * 1e3, 3 * sr * 1e3], colors=["b", "k"], linewidths=0.5,
+                          origin="lower", extent=(ho, -ho, -ho, ho))
+        import textwrap
+
+        ax[2].set_title(textwrap.fill(verdict or "", 75) + "\nresidual (image - axisymmetric model), ±3σ "
+                        f"(σ = {sr * 1e6:.3g} µJy/beam)", fontsize=7)
+    for a in ax:
+        a.set_xlabel("ΔRA [arcsec]")
+        a.set_ylabel("ΔDec [arcsec]")
+        a.set_xlim(zoom, -zoom)
+        a.set_ylim(-zoom, zoom)
+    for a in ax[1:]:
+        a.add_patch(Ellipse((0.8 * zoom, -0.8 * zoom), beam.bmin, beam.bmaj, angle=-beam.bpa, color="c"))
+    fig.suptitle(title + ("" if residual is not None or not verdict else f"\nblind search: {verdict}"), fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-
 
 # ----------------------------------------------------------------------------------- run
 FORCEABLE = ("temperature", "n_photons", "n_sizes", "grid_beam_au", "imaging", "mode")
@@ -514,8 +747,60 @@ def _apply_force(fid: dict, force: dict, cfg: dict) -> dict:
     return fid
 
 
+RUN_MARKER = ".sgdisc_run"  # written into every run directory: --overwrite replaces only such directories
+
+
+def run_id(cfg: dict) -> str:
+    """The run's id: sha256 of the validated config (canonical JSON) and the sgdisc version, 16 hex digits."""
+    import hashlib
+
+    from . import __version__
+
+    text = json.dumps(cfg, sort_keys=True, default=_json_default) + "\n" + __version__
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _prepare_out(out: pathlib.Path, overwrite: bool) -> pathlib.Path:
+    """Check the output directory and create the temporary sibling the run writes into."""
+    import tempfile
+
+    where = f"output.dir: {str(out)!r}"
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{where} exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise ValueError(f"{where} is not empty (an earlier run?); pass --overwrite to replace it, or choose "
+                             "another directory")
+        if not ((out / RUN_MARKER).is_file() or (out / "summary.json").is_file()):
+            raise ValueError(f"{where} holds files that are not an sgdisc run: not replaced even with --overwrite; "
+                             "choose another directory")
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        return pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.part-", dir=parent))
+    except OSError as exc:
+        raise ValueError(f"{where}: cannot write in {str(parent)!r} ({exc.strerror or exc})") from None
+
+
+def _commit_out(tmp: pathlib.Path, out: pathlib.Path) -> None:
+    """Move the finished run into place: the old directory (if any) aside, the new one in, the old one removed."""
+    import shutil
+
+    (tmp / RUN_MARKER).write_text("sgdisc run output; replaced as a whole by `sgdisc run --overwrite`\n")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)  # mkdtemp's 0700 -> a normal directory's mode
+    old = None
+    if out.exists():
+        old = out.with_name(f".{out.name}.old-{tmp.name.rsplit('-', 1)[-1]}")
+        out.rename(old)
+    tmp.rename(out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
 def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log=print, stop_after=None,
-        force: dict | None = None) -> dict:
+        force: dict | None = None, overwrite: bool = True, limits=None, plan_only: bool = False) -> dict:
     """Run one scene through the chain; returns the summary dict (also written to summary.json).
 
     ``force`` overrides fidelity choices ({choice: value} for choices in ``FORCEABLE``), recorded
@@ -524,20 +809,54 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
 
     ``stop_after="images"`` stops after ray tracing (nothing written) and returns the state instead:
     profile, model, fidelity, scenes, beams, freqs, images (n_freq, npix, npix) [Jy/pixel],
-    pixel_arcsec, r_edge_au, timings (used by the calibration and figure scripts)."""
+    pixel_arcsec, r_edge_au, timings (used by the calibration and figure scripts).
+
+    Before any work the plan (``sgdisc.plan.plan_run``: cells, pixels, visibilities, packets, bytes,
+    rough time per stage) is checked against ``limits`` (``sgdisc.plan.Limits``; default half of the
+    machine's memory and 6 h) and the run refused in one line over them; ``plan_only`` returns
+    {"plan": ...} without running (``sgdisc run --dry-run``). Outputs are atomic: the run writes into a
+    temporary sibling of ``out_dir`` and renames it into place when complete, so a killed run leaves
+    the earlier directory untouched; an existing non-empty ``out_dir`` is replaced as a whole only
+    with ``overwrite`` (the CLI's ``--overwrite``) and only if it is an earlier run's. summary.json
+    carries ``run_id`` (``run_id(cfg)``: config + version) and the plan."""
+    from . import plan as _plan
+
     if stop_after not in (None, "images"):
         raise ValueError(f"stop_after must be None or 'images', got {stop_after!r}")
+    cfg = validate_config(cfg if cfg is not None else {})
+    pl = _plan.plan_run(cfg, limits, write=write)
+    extra = {"run_id": run_id(cfg), "plan": pl.to_json()}
+    if plan_only:
+        return extra
+    if not write or stop_after is not None:
+        return _run_stages(cfg, out_dir, write=write, previews=previews, log=log, stop_after=stop_after, force=force,
+                           extra=extra)
+    out = pathlib.Path(out_dir if out_dir is not None else cfg["output"]["dir"])
+    tmp = _prepare_out(out, overwrite)
+    try:
+        summary = _run_stages(cfg, tmp, write=True, previews=previews, log=log, stop_after=None, force=force,
+                              extra=extra)
+        _commit_out(tmp, out)
+    finally:
+        if tmp.exists():
+            import shutil
+
+            shutil.rmtree(tmp, ignore_errors=True)
+    return summary
+
+
+def _run_stages(cfg, out_dir, *, write, previews, log, stop_after, force, extra) -> dict:
+    """The chain itself (``run``); writes into ``out_dir`` as it goes."""
     import jax
 
     from . import constants as const
     from . import detect, dust as _dust, io, rt, structure
-    from .disc import disc_mass, fragmentation_radius, fragments, solve_disc
+    from .disc import disc_mass, fragmentation_radius, fragments, solution_report, solve_disc
     from .observe import SkyModel, coverage, observe, write_observation, write_sky_model
     from .observe import uv as uvm
     from .observe.beam import beam_area_pixels
     from .observe.simulate import _weights, predict_beam, predict_rms
 
-    cfg = validate_config(cfg if cfg is not None else {})
     out = pathlib.Path(out_dir if out_dir is not None else cfg["output"]["dir"])
     if write and stop_after is None:
         out.mkdir(parents=True, exist_ok=True)
@@ -554,6 +873,9 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
     d, s, st = cfg["disc"], cfg["scene"], cfg["star"]
     prof = solve_disc(d["mdot_msun_yr"], d["r_out_au"], mstar=st["mass_msun"], t_irr=d["t_irr_k"],
                       r_in=d["r_in_au"], alpha_visc=d["alpha_visc"], preset=d["preset"])
+    sol = solution_report(prof)
+    if not sol.ok:  # no solution anywhere, or holes inside the disc: refused (sgdisc disc shows the radii)
+        raise ValueError(f"disc.mdot_msun_yr: {sol.message}")
     m_disc = float(disc_mass(prof)) / const.M_SUN
     sig = np.asarray(prof.sigma)
     if not np.any(sig > 0):
@@ -691,7 +1013,7 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
                 "star": star, "temperature": temperature}
 
     # 6. observations and 7. detectability
-    t_obs = t_det = 0.0
+    t_obs = t_det = t_blind = 0.0
     cals = {m: detect.load_calibration(mode=m) for m in ("beam", "uv")}  # p(detected) of the observation's mode
     geom_sky = detect.disc_geometry((npix, npix), pix, s["inclination_deg"], s["pa_deg"])
     per_freq = {}
@@ -728,6 +1050,13 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
         snr_range = [snr * (1 - model_err), snr * (1 + model_err)]
         p_range = [float(cal.probability(x, f)) for x in snr_range] if cal is not None else None
         t_det += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        sky_null = (imgs_axi[k] if imgs_axi is not None  # the spiral-free sky of the blind search's null
+                    else np.asarray(detect.azimuthal_average(imgs[k], geom_sky)))
+        blind_res, blind_ex = (_blind(obs, sky, sky_null, scenes[f], covs[f], s, r_edge_au, cfg["detect"],
+                                      jax.random.fold_in(kf, 1)) if cfg["detect"]["blind"] else (None, {}))
+        sigma_img = _sigma_image(obs, r_edge_au / s["distance_pc"])
+        t_blind += time.perf_counter() - t0
         tag = f"{f:g}GHz"
         per_freq[tag] = {
             "freq_ghz": f, "mode": obs.mode, "mode_reason": obs.mode_reason,
@@ -736,12 +1065,19 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
             "flux_model_jy": obs.flux_model_jy, "flux_recovered_jy": obs.flux_recovered_jy,
             "peak_snr": axi["peak_snr"], "peak_jy_beam": axi["peak_jy_beam"], "disc_detected": axi["detected"],
             "snr_spiral": snr, "p_detect_spiral": p_det,
+            "snr_spiral_note": ("oracle upper bound: an analysis that knew the spiral's shape (the true spiral as "
+                                "matched filter, thermal noise); 'blind' is what an observer could claim"),
+            "sigma_thermal_jy_beam": float(obs.extras.get("sigma_thermal_jy_beam", obs.rms_jy_beam)),
+            "sigma_image_jy_beam": sigma_img,
+            "clean": _jsonable(obs.extras.get("clean")),
+            "blind": None if blind_res is None else blind_res.to_json(),
             "snr_spiral_model_range": snr_range, "p_detect_spiral_model_range": p_range,
             "verdict_robust": (None if p_range is None else bool((p_range[0] >= 0.5) == (p_range[1] >= 0.5))),
             "snr_spiral_raw": snr_raw, "snr_spiral_mc_debiased": mc_noise is not None,
             "calibration": (f"{obs.mode} mode" + (f", {cal.band_for(f):g} GHz table" if cal.bands else "")
                             + f": {cal.source}" if cal is not None
                             else f"none for {obs.mode} mode: run experiments/detect_calibration.py --mode {obs.mode}"),
+            "resolved": bool(chk["resolved"]), "spiral_status": chk["status"],
             "spiral_check_noisy": {"detected": bool(chk["detected"]), "fraction": float(chk["fraction"]),
                                    "run_arcsec": float(chk["run_arcsec"])},
             "spiral_check_noiseless": {"detected": bool(chk0["detected"]), "fraction": float(chk0["fraction"]),
@@ -754,18 +1090,27 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
                 from . import fit as _fit
 
                 _fit.write_vis_data(out / f"vis_{tag}.npz", _fit.vis_data_from_observation(obs))
+                from .observe import uvfits as _uvfits  # the same visibilities as UVFITS (CASA, pyuvdata)
+
+                _uvfits.write_uvfits(out / f"vis_{tag}.uvfits", _uvfits.from_observation(obs, object_name="sgdisc run"))
             if previews:
-                _preview(out / f"preview_{tag}.png", sky.image, obs.image, pix, obs.rms_jy_beam, obs.beam,
+                resid = _residual_map(obs, sky_null, blind_ex, scenes[f], geom_sky)
+                _preview(out / f"preview_{tag}.png", sky.image, obs.image, pix, sigma_img, obs.beam,
                          f"{f:g} GHz, {s['array']}, {s['time_s'] / 3600:g} h, {s['distance_pc']:g} pc; "
-                         f"Mdot = {d['mdot_msun_yr']:.3g} Msun/yr, R = {d['r_out_au']:g} au; S/N_spiral = {snr:.3g}"
-                         + (f", p = {p_det:.2f}" if p_det is not None else ""))
+                         f"Mdot = {d['mdot_msun_yr']:.3g} Msun/yr, R = {d['r_out_au']:g} au; oracle S/N_spiral = "
+                         f"{snr:.3g}" + (f", p = {p_det:.2f}" if p_det is not None else ""),
+                         residual=resid, verdict=_verdict(blind_res), r_out_arcsec=r_edge_au / s["distance_pc"])
         log(f"  {tag}: {obs.mode} mode, beam {obs.beam.bmaj:.3g}\"x{obs.beam.bmin:.3g}\", rms {obs.rms_jy_beam * 1e6:.3g} uJy/beam, "
-            f"peak/sigma {axi['peak_snr']:.3g}, S/N_spiral {snr:.3g}, arm check {'yes' if chk['detected'] else 'no'}"
+            f"peak/sigma {axi['peak_snr']:.3g}, S/N_spiral {snr:.3g}, arm check "
+            f"{'not resolved' if not chk['resolved'] else 'yes' if chk['detected'] else 'no'}"
             f" (fraction {float(chk['fraction']):.2f})"
             + ("" if p_range is None or model_err == 0 else
                f", p {p_det:.2f} (model range {p_range[0]:.2f}-{p_range[1]:.2f})"))
+        if blind_res is not None:
+            log(f"  {tag}: blind search: {_verdict(blind_res)}")
     timings["observe"] = round(t_obs, 3)
     timings["detect"] = round(t_det, 3)
+    timings["blind"] = round(t_blind, 3)
     t0 = time.perf_counter()
     if write:
         io.write_model(model, out / "model.h5")
@@ -791,6 +1136,7 @@ def run(cfg: dict | None = None, out_dir=None, *, write=True, previews=True, log
         "observations": per_freq,
         "timings_s": timings,
     }
+    summary.update(extra or {})  # run_id and plan (run)
     if write:
         (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
     return summary
@@ -807,7 +1153,9 @@ def _json_default(o):
 
 
 # --------------------------------------------------------------------- scan quantity set
-DETECT_STATUS = {0: "ok", 1: "no-disc", 2: "stage-error"}
+DETECT_STATUS = {0: "ok", 1: "no-disc", 2: "stage-error", 3: "not-resolved", 4: "no-solution"}
+DETECT_NOT_RESOLVED = 3  # the disc has no arm/interarm contrast ring at this beam: values kept, arm check False
+DETECT_NO_SOLUTION = 4  # the Q = 2 solver has no root at any radius (sgdisc.disc.solution_report)
 DETECT_FIDELITIES = ("auto", "run", "max")
 DETECT_PATHS = {0: "thin-batched (sgdisc.detect_map)", 1: "pipeline.run (fidelity auto)",
                 2: "pipeline.run (fidelity max)"}
@@ -862,6 +1210,7 @@ def _detect_run_point(points, options, i):
         "scene": {"freq_ghz": [float(points["freq_ghz"][i])], "distance_pc": float(points["distance_pc"][i]),
                   **{k: options[k] for k in ("array", "time_s", "weighting", "mode", "inclination_deg",
                                              "pa_deg", "dec_deg")}},
+        "detect": {"blind": False},  # per-point blind searches are too slow for maps (a surrogate: issue 17)
     }
     s = run(validate_config(doc), write=False, previews=False, log=None)
     return next(iter(s["observations"].values())), s
@@ -923,7 +1272,7 @@ def _detect_compute(points, options):
             for q in ("snr_spiral", "p_detect_spiral", "peak_snr", "rms_jy_beam", "flux_model_jy",
                       "flux_recovered_jy", "arm_detected", "arm_fraction"):
                 vals[q][part] = r[q][:k]
-            status[part] = r["status"][:k]
+            status[part] = np.where((r["status"][:k] == 0) & ~r["resolved"][:k], DETECT_NOT_RESOLVED, r["status"][:k])
             vals["fidelity_path"][part] = 0
             model_err[part] = SEMI_ANALYTIC_SNR_REL_ERROR
     uv_point = np.zeros(n, bool)  # observed in uv mode (pipeline.run points): the uv calibration
@@ -931,8 +1280,10 @@ def _detect_compute(points, options):
         try:
             o, s = _detect_run_point(points, options, i)
         except ValueError as exc:
-            status[i] = 1 if "no disc" in str(exc) else 2
+            status[i] = 1 if "no disc" in str(exc) else DETECT_NO_SOLUTION if "no solution" in str(exc) else 2
             continue
+        if not o.get("resolved", True):
+            status[i] = DETECT_NOT_RESOLVED
         uv_point[i] = o["mode"] == "uv"
         vals["snr_spiral"][i] = o["snr_spiral"]
         vals["p_detect_spiral"][i] = np.nan if o["p_detect_spiral"] is None else o["p_detect_spiral"]
@@ -956,9 +1307,9 @@ def _detect_compute(points, options):
         vals["p_detect_model_lo"], vals["p_detect_model_hi"] = lo, hi
         vals["verdict_robust"] = (lo >= 0.5) == (hi >= 0.5)
     status[invalid] = -3  # sgdisc.scan.STATUS_INVALID_INPUT: r_out <= r_in
-    for q in DETECT_QUANTITIES:  # no values where the point failed
+    for q in DETECT_QUANTITIES:  # no values where the point failed (an unresolved disc is an answer: kept)
         if q.name != "fidelity_path":
-            vals[q.name] = np.where(status == 0, vals[q.name], q.fill_value)
+            vals[q.name] = np.where((status == 0) | (status == DETECT_NOT_RESOLVED), vals[q.name], q.fill_value)
     return vals, status
 
 

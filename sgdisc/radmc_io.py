@@ -11,6 +11,19 @@ cell list is read and written with ``order="F"``. Multi-species arrays are
 (n_species, n_r, n_theta, n_phi); species are the slowest index in the files.
 
 Units are RADMC-3D's (cgs, wavelengths in micron), identical to sgdisc's internal cgs.
+
+Binary files (RADMC-3D 2.0 manual, chapter "Binary I/O files", manual/sphinx/binaryio.rst of
+dullemond/radmc3d-2.0): a cell field named ``*.binp`` (input, e.g. ``dust_density.binp``) or
+``*.bdat`` (e.g. ``dust_temperature.bdat``) is C-style stream binary (little-endian, as gfortran
+writes on x86) with the ASCII file's numbers and one more: ``<int8 iformat=1> <int8 precis>
+<int8 nrcells> <int8 nrspec>`` then the nrcells x nrspec values as float64 (precis = 8) or float32
+(precis = 4), in the ASCII order (r fastest, species slowest); the data start at byte 33.
+``amr_grid`` stays ASCII here. A binary image ``image.bout`` (``writeimage_unformatted = 1``) is
+read as RADMC-3D's own Python reader (radmc3dPy ``image.readImage(binary=True)``) reads it:
+``<int8 iformat=1> <int8 nx> <int8 ny> <int8 nlam> <dbl8 pixsize_x> <dbl8 pixsize_y>
+<dbl8 lambda[nlam]>`` then the intensities as float64, x fastest; the reader also accepts the
+variant with a precision integer after iformat (the cell-file rule), told apart by the file size.
+The writers choose the format from the file name's extension.
 """
 
 from __future__ import annotations
@@ -100,7 +113,43 @@ def read_amr_grid(path) -> SphericalGrid:
 
 
 # ------------------------------------------------------------------ cell scalar fields
-def _write_cell_field(path, arr, name: str) -> None:
+_BINARY_FIELD_EXT = (".binp", ".bdat", ".bout")
+
+
+def _is_binary(path, exts=_BINARY_FIELD_EXT) -> bool:
+    return os.fspath(path).lower().endswith(exts)
+
+
+def _precision_dtype(precision) -> np.dtype:
+    if precision not in (4, 8):
+        raise ValueError(f"precision must be 4 (float32) or 8 (float64) bytes, got {precision!r}")
+    return np.dtype("<f8") if precision == 8 else np.dtype("<f4")
+
+
+def _write_cell_field_binary(path, flat, n_cells, n_spec, precision) -> None:
+    dt = _precision_dtype(precision)
+    with open(path, "wb") as fh:
+        np.array([1, precision, n_cells, n_spec], "<i8").tofile(fh)
+        flat.astype(dt).tofile(fh)
+
+
+def _read_cell_field_binary(path):
+    """-> (n_cells, n_spec, flat float64 data) of a ``.binp``/``.bdat`` cell field."""
+    with open(path, "rb") as fh:
+        head = np.fromfile(fh, "<i8", count=4)
+        if head.size < 4:
+            raise ValueError(f"{path}: truncated binary header (need 4 x int64)")
+        iformat, precision, n_cells, n_spec = (int(x) for x in head)
+        if iformat != 1:
+            raise ValueError(f"{path}: binary iformat {iformat} not supported (need 1)")
+        dt = _precision_dtype(precision)
+        data = np.fromfile(fh, dt, count=n_cells * n_spec + 1)
+    if data.size != n_cells * n_spec:
+        raise ValueError(f"{path}: expected {n_cells * n_spec} values of {precision} bytes, found {data.size}")
+    return n_cells, n_spec, data.astype(np.float64)
+
+
+def _write_cell_field(path, arr, name: str, precision: int = 8) -> None:
     _check_path(path)
     arr = np.asarray(arr, dtype=np.float64)
     if arr.ndim == 3:
@@ -112,17 +161,24 @@ def _write_cell_field(path, arr, name: str) -> None:
     n_spec = arr.shape[0]
     n_cells = int(np.prod(arr.shape[1:]))
     flat = np.concatenate([arr[i].ravel(order="F") for i in range(n_spec)])
+    if _is_binary(path):
+        _write_cell_field_binary(path, flat, n_cells, n_spec, precision)
+        return
     with open(path, "w") as fh:
         fh.write(f"1\n{n_cells}\n{n_spec}\n")
         np.savetxt(fh, flat, fmt="%.16e")
 
 
 def _read_cell_field(path, grid: SphericalGrid) -> np.ndarray:
-    with _open(path) as fh:
-        iformat = int(fh.readline().split()[0])
-        n_cells = int(fh.readline().split()[0])
-        n_spec = int(fh.readline().split()[0])
-        data = np.array(fh.read().split(), dtype=np.float64)
+    if _is_binary(path):
+        n_cells, n_spec, data = _read_cell_field_binary(path)
+        iformat = 1
+    else:
+        with _open(path) as fh:
+            iformat = int(fh.readline().split()[0])
+            n_cells = int(fh.readline().split()[0])
+            n_spec = int(fh.readline().split()[0])
+            data = np.array(fh.read().split(), dtype=np.float64)
     if iformat != 1:
         raise ValueError(f"{path}: iformat {iformat} not supported (need 1, ASCII)")
     if grid is not None and n_cells != grid.n_cells:
@@ -133,23 +189,25 @@ def _read_cell_field(path, grid: SphericalGrid) -> np.ndarray:
     return np.stack([data[i * n_cells:(i + 1) * n_cells].reshape(shape, order="F") for i in range(n_spec)])
 
 
-def write_dust_density(path, rho) -> None:
-    """Write ``dust_density.inp``: rho [g cm^-3], shape (n_species, n_r, n_theta, n_phi)."""
-    _write_cell_field(path, rho, "rho")
+def write_dust_density(path, rho, precision: int = 8) -> None:
+    """Write ``dust_density.inp`` (ASCII) or ``dust_density.binp`` (binary, ``precision`` 8 or 4
+    bytes per value): rho [g cm^-3], shape (n_species, n_r, n_theta, n_phi)."""
+    _write_cell_field(path, rho, "rho", precision)
 
 
 def read_dust_density(path, grid: SphericalGrid) -> np.ndarray:
-    """Read ``dust_density.inp`` -> (n_species, n_r, n_theta, n_phi) [g cm^-3]."""
+    """Read ``dust_density.inp`` or ``.binp`` -> (n_species, n_r, n_theta, n_phi) [g cm^-3]."""
     return _read_cell_field(path, grid)
 
 
-def write_dust_temperature(path, T) -> None:
-    """Write ``dust_temperature.dat``: T [K], shape (n_species, n_r, n_theta, n_phi)."""
-    _write_cell_field(path, T, "T")
+def write_dust_temperature(path, T, precision: int = 8) -> None:
+    """Write ``dust_temperature.dat`` (ASCII) or ``dust_temperature.bdat`` (binary, ``precision``
+    8 or 4 bytes): T [K], shape (n_species, n_r, n_theta, n_phi)."""
+    _write_cell_field(path, T, "T", precision)
 
 
 def read_dust_temperature(path, grid: SphericalGrid) -> np.ndarray:
-    """Read ``dust_temperature.dat`` -> (n_species, n_r, n_theta, n_phi) [K]."""
+    """Read ``dust_temperature.dat`` or ``.bdat`` -> (n_species, n_r, n_theta, n_phi) [K]."""
     return _read_cell_field(path, grid)
 
 
@@ -318,12 +376,41 @@ def read_radmc3d_inp(path) -> dict:
 
 
 # ------------------------------------------------------------------------------ images
+def _read_image_binary(path) -> dict:
+    """``image.bout``: radmc3dPy's layout (4 int64, 2 + nlam float64, float64 data) or the one with
+    a precision integer after iformat (5 int64, 2 + nlam float64, data of that precision)."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        head = np.fromfile(fh, "<i8", count=5)
+    if head.size < 4:
+        raise ValueError(f"{path}: truncated binary image header")
+    if int(head[0]) != 1:
+        raise ValueError(f"{path}: image iformat {int(head[0])} not supported (need 1; 3 = Stokes is not read)")
+    nx, ny, nlam = (int(x) for x in head[1:4])
+    layouts = [(4, 8, nx, ny, nlam)]  # (header ints, bytes per value, nx, ny, nlam)
+    if head.size == 5 and int(head[1]) in (4, 8):
+        layouts.append((5, int(head[1]), int(head[2]), int(head[3]), int(head[4])))
+    for n_int, prec, nx, ny, nlam in layouts:
+        if min(nx, ny, nlam) > 0 and size == 8 * n_int + 8 * (2 + nlam) + prec * nx * ny * nlam:
+            break
+    else:
+        raise ValueError(f"{path}: file size {size} B matches no binary image layout (truncated?)")
+    with open(path, "rb") as fh:
+        fh.seek(8 * n_int)
+        meta = np.fromfile(fh, "<f8", count=2 + nlam)
+        data = np.fromfile(fh, _precision_dtype(prec), count=nx * ny * nlam).astype(np.float64)
+    return {"nx": nx, "ny": ny, "nlam": nlam, "pixsize_x_cm": float(meta[0]), "pixsize_y_cm": float(meta[1]),
+            "lam_um": meta[2:], "intensity": data.reshape(nlam, ny, nx)}
+
+
 def read_image(path) -> dict:
-    """Read a RADMC-3D ``image.out`` (iformat 1, observer at infinity).
+    """Read a RADMC-3D ``image.out`` (iformat 1, observer at infinity) or binary ``image.bout``.
 
     Returns dict(nx, ny, nlam, pixsize_x_cm, pixsize_y_cm, lam_um, intensity) with
     ``intensity`` [erg s^-1 cm^-2 Hz^-1 sr^-1] shaped (nlam, ny, nx) (file order: x fastest).
     """
+    if _is_binary(path, (".bout",)):
+        return _read_image_binary(path)
     tok = _tokens(path)
     iformat = int(tok[0])
     if iformat != 1:
@@ -339,7 +426,8 @@ def read_image(path) -> dict:
 
 
 def write_image(path, intensity, pixsize_x_cm, pixsize_y_cm, lam_um) -> None:
-    """Write ``image.out`` (iformat 1) from intensity (nlam, ny, nx) [erg s^-1 cm^-2 Hz^-1 sr^-1]."""
+    """Write ``image.out`` (iformat 1) or, for a ``.bout`` name, the binary image (radmc3dPy's
+    layout, float64) from intensity (nlam, ny, nx) [erg s^-1 cm^-2 Hz^-1 sr^-1]."""
     _check_path(path)
     I = np.asarray(intensity, dtype=np.float64)
     if I.ndim == 2:
@@ -348,6 +436,12 @@ def write_image(path, intensity, pixsize_x_cm, pixsize_y_cm, lam_um) -> None:
     lam = np.atleast_1d(np.asarray(lam_um, dtype=np.float64))
     if lam.size != nlam:
         raise ValueError("lam_um must have one entry per image plane")
+    if _is_binary(path, (".bout",)):
+        with open(path, "wb") as fh:
+            np.array([1, nx, ny, nlam], "<i8").tofile(fh)
+            np.concatenate([[float(pixsize_x_cm), float(pixsize_y_cm)], lam]).astype("<f8").tofile(fh)
+            I.astype("<f8").tofile(fh)
+        return
     with open(path, "w") as fh:
         fh.write(f"1\n{nx} {ny}\n{nlam}\n{_fmt(pixsize_x_cm)} {_fmt(pixsize_y_cm)}\n")
         np.savetxt(fh, lam, fmt="%.14e")

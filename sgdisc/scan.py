@@ -38,6 +38,7 @@ A config is TOML (see ``examples/scan_disc.toml`` and ``docs/scan.md``)::
 from __future__ import annotations
 
 import concurrent.futures as _cf
+from concurrent.futures.process import BrokenProcessPool
 import dataclasses
 import functools
 import importlib
@@ -324,6 +325,7 @@ def _hashable(v):
 DISC_STATUS_OK = 0
 DISC_STATUS_NO_ROOT = 1  # some radius inside the disc has no root (DiscProfile STATUS_NO_ROOT): fields 0 there
 DISC_STATUS_NONFINITE = 2  # a quantity came out NaN or infinite
+DISC_STATUS_NO_SOLUTION = 3  # no radius has a root: there is no disc at all (sgdisc.disc.solution_report)
 
 _DISC_QUANTITIES = (
     Quantity("disc_mass_msun", "Msun", "float64", "disc mass, int 2 pi r Sigma dr from r_in to the fragmentation radius or r_out"),
@@ -367,7 +369,9 @@ def _disc_chunk(mdot, mstar, t_irr, alpha_visc, r_in, r_out, *, preset, n_radii)
     for k, v in values.items():
         if v.dtype != jnp.bool_:
             finite = finite & jnp.isfinite(v)
-    status = jnp.where(~finite, DISC_STATUS_NONFINITE, jnp.where(no_root, DISC_STATUS_NO_ROOT, DISC_STATUS_OK))
+    none = ~_disc.has_solution(prof)
+    status = jnp.where(~finite, DISC_STATUS_NONFINITE, jnp.where(
+        none, DISC_STATUS_NO_SOLUTION, jnp.where(no_root, DISC_STATUS_NO_ROOT, DISC_STATUS_OK)))
     return values, status.astype(jnp.int32)
 
 
@@ -405,7 +409,8 @@ DISC_SET = register_quantity_set(QuantitySet(
     parameters=("mdot_msun_yr", "r_out_au", "t_irr_k", "mstar_msun", "r_in_au", "alpha_visc"),
     compute=_disc_compute,
     vmappable=True,
-    status_codes={DISC_STATUS_OK: "ok", DISC_STATUS_NO_ROOT: "no-root", DISC_STATUS_NONFINITE: "non-finite"},
+    status_codes={DISC_STATUS_OK: "ok", DISC_STATUS_NO_ROOT: "no-root", DISC_STATUS_NONFINITE: "non-finite",
+                  DISC_STATUS_NO_SOLUTION: "no-solution"},
     options={"preset": "physical", "n_radii": 256},
     check_options=_disc_check_options,
     description="steady Q = 2 disc (sgdisc.solve_disc): mass, fragmentation, spiral amplitude, irradiation",
@@ -830,6 +835,16 @@ def _create_file(path: str, cfg: ScanConfig) -> None:
     from . import __version__
 
     tmp = path + ".part"
+    try:
+        _fill_file(tmp, cfg, h5py, __version__)
+    except BaseException:  # a failed or interrupted creation leaves no .part behind
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    os.replace(tmp, path)
+
+
+def _fill_file(tmp, cfg, h5py, __version__):
     shape = cfg.shape
     dims = _str_array(a.name for a in cfg.axes)
     with h5py.File(tmp, "w") as f:
@@ -870,7 +885,6 @@ def _create_file(path: str, cfg: ScanConfig) -> None:
             d.attrs["dims"] = dims
             d.attrs["codes"] = json.dumps({str(c): n for c, n in sorted(s.all_status_codes.items())})
             d.attrs["description"] = "per-point status: 0 ok, > 0 the set's own codes, < 0 common codes (see 'codes')"
-    os.replace(tmp, path)
 
 
 def _open_for_resume(path: str, cfg: ScanConfig) -> np.ndarray:
@@ -979,8 +993,47 @@ class _Progress:
             self.bar.close()
 
 
-def _worker_init():  # pragma: no cover - runs in spawned processes
+def _worker_init(driver_pid=None):  # pragma: no cover - runs in spawned processes
     import sgdisc  # noqa: F401  (x64 on before any computation)
+
+    if driver_pid is not None:
+        _watch_driver(driver_pid)
+
+
+WATCH_INTERVAL_S = 0.5
+
+
+def _watch_driver(driver_pid: int) -> None:  # pragma: no cover - runs in spawned processes
+    """Exit this worker within WATCH_INTERVAL_S once the driver is gone (killed, even with SIGKILL,
+    which leaves no chance to shut the pool down): a daemon thread polls the parent pid; an
+    orphan is re-parented, so getppid() changes."""
+    import threading
+
+    def watch():
+        while True:
+            time.sleep(WATCH_INTERVAL_S)
+            if os.getppid() != driver_pid:
+                os._exit(3)
+
+    threading.Thread(target=watch, name="sgdisc-driver-watch", daemon=True).start()
+
+
+def _check_grid_size(cfg, parent) -> None:
+    """Refuse a grid whose file would not fit (memory while it is created, disk) before any work."""
+    import shutil
+
+    from .plan import format_bytes, plan_scan_grid
+
+    n_q = sum(len(s.quantities) + 1 for s in cfg.sets())
+    plan_scan_grid(cfg.n_points, len(cfg.axes), n_q, cfg.chunk_size)
+    need = cfg.n_points * (1 + sum(4 + sum(np.dtype(q.dtype).itemsize for q in s.quantities) for s in cfg.sets()))
+    try:
+        free = shutil.disk_usage(parent).free
+    except OSError:  # pragma: no cover
+        return
+    if need > free:
+        raise ValueError(f"out: the scan file of {cfg.n_points:.3g} points needs ~{format_bytes(need)}, "
+                         f"{format_bytes(free)} free in {parent!r}")
 
 
 def run_scan(config, out, *, resume: bool = False, overwrite: bool = False, backend: str = "serial",
@@ -1011,6 +1064,11 @@ def run_scan(config, out, *, resume: bool = False, overwrite: bool = False, back
     parent = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(parent):
         raise ValueError(f"out: directory {parent!r} does not exist")
+    if os.path.isdir(path):
+        raise ValueError(f"out: {path!r} is a directory; give the HDF5 file to write")
+    if not os.access(parent, os.W_OK):
+        raise ValueError(f"out: cannot write in {parent!r} (permission denied)")
+    _check_grid_size(cfg, parent)
     if os.path.exists(path) and resume:
         done = _open_for_resume(path, cfg)
     else:
@@ -1062,37 +1120,70 @@ def run_scan(config, out, *, resume: bool = False, overwrite: bool = False, back
 def _run_local(cfg, todo, n_workers, handle, failed):
     ctx = multiprocessing.get_context("spawn")  # JAX is multithreaded: never fork it
     window = 2 * n_workers
-    ex = _cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_worker_init)
+    def new_pool():
+        return _cf.ProcessPoolExecutor(max_workers=n_workers, mp_context=ctx, initializer=_worker_init,
+                                       initargs=(os.getpid(),))
+
+    ex = new_pool()
+    tries = {}  # chunk -> pool breaks while it ran alone
+    isolate = set()  # chunks caught in a pool break: they run one at a time until they pass
+    queue = list(todo)
     try:
         pending = {}
-        it = iter(todo)
-        for k in it:
-            pending[ex.submit(compute_chunk, _plan_payload(cfg, k))] = k
-            if len(pending) >= window:
-                break
-        while pending:
+        while queue or pending:
+            while queue and len(pending) < window:
+                if pending and (queue[0] in isolate or any(k in isolate for k in pending.values())):
+                    break
+                k = queue.pop(0)
+                try:
+                    pending[ex.submit(compute_chunk, _plan_payload(cfg, k))] = k
+                except BrokenProcessPool:
+                    queue.insert(0, k)
+                    break
+            if not pending:  # the pool broke before anything could be queued: a fresh one
+                ex.shutdown(wait=False, cancel_futures=True)
+                ex = new_pool()
+                continue
+            alone = len(pending) == 1
             finished, _ = _cf.wait(pending, return_when=_cf.FIRST_COMPLETED)
+            broken = False
             for fut in finished:
                 k = pending.pop(fut)
                 try:
                     res = fut.result()
-                except Exception as exc:  # noqa: BLE001 - a dead worker: leave the chunk missing
+                except BrokenProcessPool as exc:  # a worker died (killed, out of memory)
+                    broken = True
+                    if alone:  # it died with this chunk alone: the chunk's fault
+                        tries[k] = tries.get(k, 0) + 1
+                        if tries[k] > MAX_CHUNK_RETRIES:  # recorded (points stay missing), not fatal
+                            failed(k, exc)
+                            isolate.discard(k)
+                            continue
+                    isolate.add(k)
+                    queue.insert(0, k)
+                    continue
+                except Exception as exc:  # noqa: BLE001 - the chunk itself failed: leave it missing
                     failed(k, exc)
                     continue
+                isolate.discard(k)
                 handle(res)
-            for k in it:
-                try:
-                    pending[ex.submit(compute_chunk, _plan_payload(cfg, k))] = k
-                except Exception as exc:  # noqa: BLE001 - the pool is broken: nothing more can run
-                    for k2 in (k, *it):
-                        failed(k2, exc)
-                    break
-                if len(pending) >= window:
-                    break
+            if broken:  # the other chunks of the dead pool are retried, one at a time, in a fresh one
+                for fut, k in list(pending.items()):
+                    isolate.add(k)
+                    queue.insert(0, k)
+                pending.clear()
+                ex.shutdown(wait=False, cancel_futures=True)
+                ex = new_pool()
     except BaseException:
         ex.shutdown(wait=False, cancel_futures=True)  # Ctrl-C: do not wait for queued chunks
         raise
     ex.shutdown(wait=True)
+
+
+MAX_CHUNK_RETRIES = 2  # a chunk whose worker died is retried this many times in a fresh pool
+
+
+DASK_CONNECT_TIMEOUT_S = 10.0
 
 
 def _run_dask(cfg, todo, n_workers, address, client, processes, handle, failed):
@@ -1104,7 +1195,11 @@ def _run_dask(cfg, todo, n_workers, address, client, processes, handle, failed):
     try:
         if client is None:
             if address is not None:
-                own_client = client = distributed.Client(address)
+                try:
+                    own_client = client = distributed.Client(address, timeout=DASK_CONNECT_TIMEOUT_S)
+                except (OSError, TimeoutError) as exc:
+                    raise ValueError(f"--dask: cannot reach the Dask scheduler at {address} within "
+                                     f"{DASK_CONNECT_TIMEOUT_S:g} s ({type(exc).__name__})") from None
             else:
                 own_cluster = distributed.LocalCluster(n_workers=n_workers or 1, threads_per_worker=1,
                                                        processes=processes, dashboard_address=None)

@@ -19,6 +19,8 @@ def add_parser(sub) -> None:
                    help="processes for --backend local (default: CPU count); workers of a local Dask cluster")
     p.add_argument("--dask", metavar="tcp://host:port", default=None, help="address of a running Dask scheduler")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.add_argument("--max-memory-gb", type=float, default=None,
+                   help="memory limit of the grid's plan [GiB] (default: half of this machine's memory)")
     p.set_defaults(func=run_scan_cli)
 
 
@@ -36,11 +38,18 @@ def run_scan_cli(args) -> int:
         raise ValueError(f"--workers: must be a positive integer, got {args.workers}")
     if args.resume and args.overwrite:
         raise ValueError("--resume and --overwrite exclude each other")
+    if args.max_memory_gb is not None:
+        import os
+
+        from .plan import default_limits
+
+        default_limits(args.max_memory_gb)  # checked: a positive number
+        os.environ["SGDISC_MAX_MEMORY_GB"] = repr(float(args.max_memory_gb))
     enable_compilation_cache()
     rep = run_scan(args.config, args.out, resume=args.resume, overwrite=args.overwrite, backend=backend,
                    workers=args.workers, dask_address=args.dask, progress=not args.quiet)
+    counts = "; ".join(f"{s}: " + ", ".join(f"{k} {v}" for k, v in c.items()) for s, c in rep.status_counts.items())
     if not args.quiet:
-        counts = "; ".join(f"{s}: " + ", ".join(f"{k} {v}" for k, v in c.items()) for s, c in rep.status_counts.items())
         print(f"scan: {rep.n_points} points ({rep.n_computed} computed now, {rep.n_missing} missing) in "
               f"{rep.wall_s:.1f} s [{backend}] -> {rep.path}")
         print(f"  status: {counts}")
@@ -52,4 +61,13 @@ def run_scan_cli(args) -> int:
         if not args.quiet:
             print(f"  {rep.n_missing} points could not be computed (worker failures); rerun with --resume")
         return 1
+    # every point failed: nothing but failure statuses in every set (an answer such as no-disc is not a failure)
+    if rep.status_counts and all(set(c) <= FAILURE_STATUSES for c in rep.status_counts.values()):
+        import sys
+
+        print(f"sgdisc scan: error: every point failed ({counts}); see the errors above", file=sys.stderr)
+        return 1
     return 0
+
+
+FAILURE_STATUSES = {"exception", "invalid-input", "not-computed", "stage-error", "non-finite"}

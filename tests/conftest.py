@@ -1,4 +1,83 @@
+import atexit
+import os
+import resource
+import shutil
+import sys
+import tempfile
+import time
+
 import jax
+import pytest
 
 # float64 throughout the tests (sgdisc enables it on import too).
 jax.config.update("jax_enable_x64", True)
+
+# One persistent XLA compilation cache per test session, shared with the processes the tests
+# start (scan workers, the resume subprocess, notebook kernels inherit the environment): they
+# load what this process compiled instead of compiling it again. A fresh directory each session
+# (removed at exit), so no run depends on an earlier one; set JAX_COMPILATION_CACHE_DIR to keep one.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache_dir = tempfile.mkdtemp(prefix="sgdisc-test-jax-cache-")
+    atexit.register(shutil.rmtree, _cache_dir, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache_dir
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                  float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+
+# SGDISC_TEST_PROFILE=N: after the run, list the N tests with the most CPU seconds, with the
+# seconds JAX spent tracing, lowering and compiling in each (load-independent, unlike --durations:
+# on a shared machine compare these; on an idle 2-core machine wall ~ CPU for these tests).
+_PROFILE_N = int(os.environ.get("SGDISC_TEST_PROFILE", "0") or 0)
+_profile = {}
+_current = [None]
+
+if _PROFILE_N:
+    from jax import monitoring
+
+    def _on_event(event, duration, **_):
+        if _current[0] is not None and event.startswith("/jax/core/compile/"):
+            rec = _profile.setdefault(_current[0], [0.0, 0.0, 0.0, 0.0])
+            rec[2 if event.endswith("backend_compile_duration") else 3] += duration
+
+    monitoring.register_event_duration_secs_listener(_on_event)
+
+    def _cpu():  # this process and its reaped children (subprocesses, workers, notebook kernels)
+        return sum(r.ru_utime + r.ru_stime for r in map(resource.getrusage, (resource.RUSAGE_SELF,
+                                                                              resource.RUSAGE_CHILDREN)))
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _current[0] = item.nodeid
+        c0, w0 = _cpu(), time.perf_counter()
+        yield
+        rec = _profile.setdefault(item.nodeid, [0.0, 0.0, 0.0, 0.0])
+        rec[0] += _cpu() - c0
+        rec[1] += time.perf_counter() - w0
+        _current[0] = None
+
+    def pytest_terminal_summary(terminalreporter):
+        rows = sorted(_profile.items(), key=lambda kv: -kv[1][0])
+        tot = [sum(r[i] for _, r in rows) for i in range(4)]
+        tr = terminalreporter
+        tr.section(f"CPU seconds per test (top {_PROFILE_N}; setup + call + teardown)")
+        tr.write_line(f"{'cpu_s':>8} {'wall_s':>8} {'xla_s':>7} {'trace_s':>7}  test (xla: backend compile,"
+                      " trace: trace + lower; both wall)")
+        for nodeid, (c, w, x, t) in rows[:_PROFILE_N]:
+            tr.write_line(f"{c:8.1f} {w:8.1f} {x:7.1f} {t:7.1f}  {nodeid}")
+        tr.write_line(f"{tot[0]:8.1f} {tot[1]:8.1f} {tot[2]:7.1f} {tot[3]:7.1f}  total over {len(rows)} tests")
+
+
+def pytest_collection_finish(session):
+    """Start the selected tutorial notebooks in the background (tests/test_notebooks.py)."""
+    paths = [item.callspec.params["path"] for item in session.items
+             if getattr(getattr(item, "module", None), "__name__", "") == "test_notebooks"
+             and hasattr(item, "callspec")]
+    if paths and not session.config.option.collectonly:
+        sys.modules["test_notebooks"].start_in_background(paths)
+
+
+def pytest_sessionfinish(session):
+    mod = sys.modules.get("test_notebooks")
+    if mod is not None:
+        mod.stop_background()

@@ -25,17 +25,27 @@ _solve = {
 }
 
 
+# F compiled once per preset (eager evaluation dispatched each of its ops ~3000 times per sweep)
+_residual = jax.jit(_ln_mdot_residual, static_argnums=2)
+_residual_on = jax.jit(lambda xs, theta, phys: jax.vmap(lambda x: _ln_mdot_residual(x, theta, phys))(xs),
+                       static_argnums=2)
+
+
+def _theta(*t):
+    return tuple(jnp.asarray(v, dtype=jnp.float64) for v in t)
+
+
 def _is_root(x, theta, phys, tol_x=1e-9):
     """x is a root of F to 1e-9 in ln T (Sigma to 5e-10): F changes sign within +-tol_x, or |F| is
     at round-off level. (|F| alone is the wrong measure near T_irr, where F ~ ln(T^4 - T_irr^4) is
     so steep that a root exact to machine precision can leave |F| ~ 1e-8.)"""
-    f = lambda xx: float(_ln_mdot_residual(jnp.asarray(xx), theta, phys))  # noqa: E731
+    f = lambda xx: float(_residual(jnp.asarray(xx, dtype=jnp.float64), _theta(*theta), phys))  # noqa: E731
     return abs(f(x)) < 1e-10 or (f(x - tol_x) <= 0.0 <= f(x + tol_x))
 
 
 def _dense_residual(theta, phys, x_from, n=4000):
-    xs = jnp.linspace(x_from, math.log(1e6), n)
-    return np.asarray(jax.vmap(lambda x: _ln_mdot_residual(x, theta, phys))(xs))
+    xs = jnp.linspace(x_from, math.log(1e6), n, dtype=jnp.float64)
+    return np.asarray(_residual_on(xs, _theta(*theta), phys))
 
 
 def _mdot_visc_at_q(omega, t_irr, alpha, phys):

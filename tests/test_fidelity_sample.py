@@ -11,6 +11,8 @@ against max here) and the flux within 10 % (measured 4-5 %); the verdict (p >= 0
 wherever auto calls it robust.
 """
 
+import functools
+
 import pytest
 
 from sgdisc import pipeline
@@ -26,10 +28,17 @@ SCENES = [
 REFERENCE = {"temperature": "mcrt-2d", "n_photons": 100_000}
 
 
-@pytest.mark.parametrize("doc", SCENES, ids=["50pc-C40-7", "140pc-C40-6"])
-def test_auto_verdict_agrees_with_the_monte_carlo_chain(doc):
-    cfg = pipeline.validate_config(doc)
-    auto = next(iter(pipeline.run(cfg, write=False, log=None)["observations"].values()))
+@functools.cache
+def _auto(i):
+    """fidelity='auto' on SCENES[i], run once per session (the summary is only read)."""
+    s = pipeline.run(pipeline.validate_config(SCENES[i]), write=False, log=None)
+    return next(iter(s["observations"].values()))
+
+
+@pytest.mark.parametrize("i", range(len(SCENES)), ids=["50pc-C40-7", "140pc-C40-6"])
+def test_auto_verdict_agrees_with_the_monte_carlo_chain(i):
+    cfg = pipeline.validate_config(SCENES[i])
+    auto = _auto(i)
     s_ref = pipeline.run(cfg, write=False, log=None, force=REFERENCE)
     ref = next(iter(s_ref["observations"].values()))
     ch = s_ref["fidelity"]["choices"]
@@ -43,6 +52,7 @@ def test_auto_verdict_agrees_with_the_monte_carlo_chain(doc):
         assert auto["snr_spiral"] < 10 and auto["p_detect_spiral"] < 0.01
 
 
+@pytest.mark.slow  # ~5 min of CPU; the default run keeps test_max_forces_the_full_chain
 def test_auto_verdict_agrees_with_max_on_the_resolved_scene():
     """The 50 pc scene under fidelity='max' (measured: S/N 46.4 vs auto 51.8, 1.96 vs 1.88 Jy)."""
     doc = {**SCENES[0], "fidelity": "max", "rt": {"n_photons": 20_000}}
@@ -52,8 +62,29 @@ def test_auto_verdict_agrees_with_max_on_the_resolved_scene():
     assert ch["temperature"]["value"] == "mcrt-3d" and ch["mode"]["value"] == "uv"
     assert ch["n_sizes"]["value"] > 1 and ch["temperature"]["diffusion"]["cells_filled"] > 0
     ref = next(iter(s_max["observations"].values()))
-    auto = next(iter(pipeline.run(pipeline.validate_config(SCENES[0]), write=False, log=None)["observations"].values()))
+    auto = _auto(0)
     assert auto["verdict_robust"]
     assert (auto["p_detect_spiral"] >= 0.5) == (ref["p_detect_spiral"] >= 0.5)
     assert auto["flux_model_jy"] == pytest.approx(ref["flux_model_jy"], rel=0.10)
     assert auto["snr_spiral"] == pytest.approx(ref["snr_spiral"], rel=pipeline.SEMI_ANALYTIC_SNR_REL_ERROR)
+
+
+def test_max_forces_the_full_chain():
+    """The default run's cover for fidelity='max' (its end-to-end run against auto is the slow test
+    above, ~5 min of CPU; its temperature is tests/test_rt_temperature.py's hybrid tests): the choices
+    max makes, each against auto's on the same scene."""
+    from sgdisc.observe import Beam
+
+    beams, qmax = {345.0: Beam(0.3, 0.25, 10.0)}, {345.0: 4e5}
+    cfg = pipeline.validate_config({"fidelity": "max", "dust": {"n_sizes": 7}, "scene": {"distance_pc": 50.0}})
+    ch = pipeline.choose_fidelity(cfg, beams, qmax, 30.0)
+    auto = pipeline.choose_fidelity(pipeline.validate_config({"dust": {"n_sizes": 7}, "scene": {"distance_pc": 50.0}}),
+                                    beams, qmax, 30.0)
+    assert ch["temperature"]["value"] == "mcrt-3d" and auto["temperature"]["value"] == "semi-analytic"
+    assert ch["n_photons"]["value"] == cfg["rt"]["n_photons"] and "n_photons" not in auto
+    assert ch["n_sizes"]["value"] == 7 and auto["n_sizes"]["value"] == 1
+    # choose_grid keeps cells below beam_au / 3: bmin / 3 for max, one bmin for auto
+    assert ch["grid_beam_au"]["value"] == pytest.approx(0.25 * 50.0)
+    assert auto["grid_beam_au"]["value"] == pytest.approx(3 * 0.25 * 50.0)
+    assert ch["imaging"]["value"] == "ray-trace" and auto["imaging"]["value"] == "thin"
+    assert ch["mode"]["value"] == "uv" and auto["mode"]["value"] == cfg["scene"]["mode"]

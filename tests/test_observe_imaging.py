@@ -144,8 +144,9 @@ def test_casa_disc_flux_recovery():
     # peak 1.396 mJy/beam, about 6.5 of 50 mJy recovered. The peak matches Briggs 0.5 imaging.
     c = REF["clean_1h"]
     sky = models.powerlaw_disc()
-    sc = Scene(weighting="briggs:0.5", mode="uv", clean_mask_arcsec=c["mask_radius_arcsec"])
+    sc = Scene(weighting="briggs:0.5", mode="uv", clean_mask_arcsec=c["mask_radius_arcsec"], clean_niter=2000)
     o = observe(sky, sc, jax.random.PRNGKey(2016))
+    assert o.extras["clean"]["stop_reason"] == "threshold"  # CASA's cap of 2000 is not reached on this disc
     assert o.flux_model_jy == pytest.approx(c["flux_model_jy"], rel=1e-9)
     assert o.flux_recovered_jy == pytest.approx(c["flux_recovered_jy"], rel=0.20)  # issue: 20 %
     assert o.image.max() == pytest.approx(c["peak_jy_beam"], rel=0.10)

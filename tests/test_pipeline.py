@@ -58,6 +58,12 @@ def test_cli_tiny_scene_writes_everything(tiny_run):
     assert o["snr_spiral"] > 0 and o["peak_snr"] > 3
     # beam mode conserves flux: the image flux equals the model's (primary beam ~1 on 1")
     assert o["flux_recovered_jy"] == pytest.approx(o["flux_model_jy"], rel=0.02)
+    # the blind search (sgdisc.blind; tests/test_blind.py): its fields, and the noise of the image made
+    b = o["blind"]
+    assert set(b) >= {"statistic", "false_alarm_probability", "detected", "p_detected", "p_detected_error", "n_null",
+                      "n_real", "best_m", "status", "method"}
+    assert b["n_null"] == 200 and b["status"] in ("ok", "not resolved") and 0 <= b["p_detected"] <= 1
+    assert o["sigma_thermal_jy_beam"] > 0 and o["sigma_image_jy_beam"] > 0 and "oracle" in o["snr_spiral_note"]
     assert 0 < s["disc"]["q"] < 1 and s["disc"]["mass_msun"] == pytest.approx(s["disc"]["q"])
     for stage in ("disc", "structure", "temperature", "images", "observe", "detect", "total"):
         assert s["timings_s"][stage] >= 0

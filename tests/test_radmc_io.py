@@ -149,3 +149,83 @@ def test_errors(tmp_path):
     with pytest.raises(ValueError, match="rho"):
         rio.write_dust_density(tmp_path / "e.inp", np.ones((2, 2)))
     assert rio.read_dust_density(tmp_path / "d.inp", g).shape == (1, 2, 2, 1)
+
+
+# ----------------------------------------------------------------------- binary formats
+def test_binary_cell_field_layout_and_round_trip(tmp_path):
+    """RADMC-3D 2.0 manual, "Binary I/O files": int64 iformat=1, int64 precision, int64 nrcells,
+    int64 nrspec, then the values (r fastest, species slowest); data from byte 33."""
+    rng = np.random.default_rng(2)
+    g = SphericalGrid(np.geomspace(1e13, 1e15, 6), np.linspace(0.2, np.pi / 2, 5),
+                      np.linspace(0, 2 * np.pi, 4), mirror=True)
+    rho = rng.random((2,) + g.shape) * 1e-15
+    p = tmp_path / "dust_density.binp"
+    rio.write_dust_density(p, rho)
+    raw = p.read_bytes()
+    assert len(raw) == 32 + 8 * rho.size
+    np.testing.assert_array_equal(np.frombuffer(raw[:32], "<i8"), [1, 8, g.n_cells, 2])
+    vals = np.frombuffer(raw[32:], "<f8")
+    assert vals[0] == rho[0, 0, 0, 0] and vals[1] == rho[0, 1, 0, 0] and vals[5] == rho[0, 0, 1, 0]
+    assert vals[g.n_cells] == rho[1, 0, 0, 0]
+    np.testing.assert_array_equal(rio.read_dust_density(p, g), rho)
+    # single precision: 4-byte values, read back as the float32-rounded numbers
+    p4 = tmp_path / "dust_temperature.bdat"
+    T = 10 + 100 * rng.random((1,) + g.shape)
+    rio.write_dust_temperature(p4, T, precision=4)
+    raw4 = p4.read_bytes()
+    assert len(raw4) == 32 + 4 * T.size and np.frombuffer(raw4[8:16], "<i8")[0] == 4
+    np.testing.assert_array_equal(rio.read_dust_temperature(p4, g), T.astype(np.float32).astype(np.float64))
+
+
+def test_binary_equals_ascii_reference_files(tmp_path, grid):
+    """The RADMC-3D reference density and temperature, ASCII -> binary -> read: identical arrays."""
+    for name, ext, rd, wr in (("dust_density.inp", ".binp", rio.read_dust_density, rio.write_dust_density),
+                              ("dust_temperature.dat", ".bdat", rio.read_dust_temperature, rio.write_dust_temperature)):
+        a = rd(REF / name, grid)
+        p = tmp_path / (name.split(".")[0] + ext)
+        wr(p, a)
+        np.testing.assert_array_equal(rd(p, grid), a)
+        wr(tmp_path / ("s_" + p.name), a, precision=4)
+        b = rd(tmp_path / ("s_" + p.name), grid)
+        np.testing.assert_array_equal(b, a.astype(np.float32).astype(np.float64))  # float32 as stored
+    im = rio.read_image(REF / "image_1300_t1noscat.out.gz")
+    rio.write_image(tmp_path / "image.bout", im["intensity"], im["pixsize_x_cm"], im["pixsize_y_cm"], im["lam_um"])
+    ib = rio.read_image(tmp_path / "image.bout")
+    np.testing.assert_array_equal(ib["intensity"], im["intensity"])
+    assert ib["pixsize_x_cm"] == im["pixsize_x_cm"] and ib["lam_um"][0] == im["lam_um"][0]
+
+
+def test_binary_image_layouts(tmp_path):
+    """image.bout as radmc3dPy reads it (4 int64, pixel sizes, wavelengths, float64 x fastest),
+    and the variant with a precision integer after iformat."""
+    rng = np.random.default_rng(4)
+    img = rng.random((2, 3, 5))
+    p = tmp_path / "image.bout"
+    rio.write_image(p, img, 2e13, 3e13, [1300.0, 870.0])
+    raw = p.read_bytes()
+    np.testing.assert_array_equal(np.frombuffer(raw[:32], "<i8"), [1, 5, 3, 2])
+    np.testing.assert_array_equal(np.frombuffer(raw[32:64], "<f8"), [2e13, 3e13, 1300.0, 870.0])
+    assert np.frombuffer(raw[64:72], "<f8")[0] == img[0, 0, 0] and np.frombuffer(raw[72:80], "<f8")[0] == img[0, 0, 1]
+    im = rio.read_image(p)
+    assert (im["nx"], im["ny"], im["nlam"]) == (5, 3, 2)
+    np.testing.assert_array_equal(im["intensity"], img)
+    q = tmp_path / "image_prec.bout"
+    with open(q, "wb") as fh:
+        np.array([1, 4, 5, 3, 2], "<i8").tofile(fh)
+        np.array([2e13, 3e13, 1300.0, 870.0], "<f8").tofile(fh)
+        img.astype("<f4").tofile(fh)
+    np.testing.assert_array_equal(rio.read_image(q)["intensity"], img.astype(np.float32))
+
+
+def test_binary_errors(tmp_path):
+    g = SphericalGrid(np.geomspace(1e13, 1e15, 3), np.linspace(0.2, np.pi / 2, 3), np.array([0, 2 * np.pi]), mirror=True)
+    with pytest.raises(ValueError, match="precision"):
+        rio.write_dust_density(tmp_path / "d.binp", np.ones((1, 2, 2, 1)), precision=2)
+    rio.write_dust_density(tmp_path / "d.binp", np.ones((1, 2, 2, 1)))
+    (tmp_path / "t.binp").write_bytes((tmp_path / "d.binp").read_bytes()[:-8])
+    with pytest.raises(ValueError, match="expected 4 values"):
+        rio.read_dust_density(tmp_path / "t.binp", g)
+    rio.write_image(tmp_path / "i.bout", np.ones((1, 2, 2)), 1e13, 1e13, [1300.0])
+    (tmp_path / "j.bout").write_bytes((tmp_path / "i.bout").read_bytes()[:-4])
+    with pytest.raises(ValueError, match="layout"):
+        rio.read_image(tmp_path / "j.bout")

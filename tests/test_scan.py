@@ -270,8 +270,9 @@ def test_no_root_points_are_flagged(tmp_path):
     text = _with("", axes="mdot_msun_yr = [1e-12, 1e-7]\nr_out_au = [100.0]")
     rep = sc.run_scan(text, tmp_path / "nr.h5", progress=False)
     d = sc.read_scan(tmp_path / "nr.h5")
-    assert list(d["disc/status"][:, 0]) == [sc.DISC_STATUS_NO_ROOT, sc.DISC_STATUS_OK]
-    assert rep.status_counts["disc"] == {"ok": 1, "no-root": 1}
+    # Mdot = 1e-12 with T_irr = 0: no root at any radius, a named status of its own (issue 14)
+    assert list(d["disc/status"][:, 0]) == [sc.DISC_STATUS_NO_SOLUTION, sc.DISC_STATUS_OK]
+    assert rep.status_counts["disc"] == {"ok": 1, "no-solution": 1}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -76,8 +76,10 @@ def test_dask_scheduler_address_and_resume_across_backends(serial_ref, cluster, 
 
 
 def test_dead_worker_leaves_points_missing_not_a_crash(plugin_module, tmp_path, capsys):
-    """A worker process that dies (os._exit in the middle of chunk 2) breaks the pool: the scan
-    keeps what it has, reports the missing points, and the CLI exits with status 1."""
+    """A worker process that dies (os._exit in the middle of chunk 2) breaks the pool: the chunks
+    caught in it are retried one at a time in fresh pools, chunk 2 (which kills every worker) is
+    recorded after MAX_CHUNK_RETRIES and the rest of the scan completes (issue 14: one dead worker
+    used to lose every later chunk); the CLI exits with status 1 for the missing points."""
     cfg = tmp_path / "die.toml"
     cfg.write_text('[scan]\nquantities = ["plugin_die"]\nchunk_size = 6\nplugins = ["sgdisc_test_plugin"]\n'
                    "[axes]\nm = { min = 1, max = 40, n = 40 }\n")
@@ -86,6 +88,6 @@ def test_dead_worker_leaves_points_missing_not_a_crash(plugin_module, tmp_path, 
     text = capsys.readouterr().out
     assert "missing" in text and "--resume" in text
     d = sc.read_scan(out)
-    assert not d.done[12:18].any() and 0 < d.done.sum() <= 12  # chunk 2 lost; chunks 0 and 1 may be in
+    assert not d.done[12:18].any() and d.done.sum() == 34  # chunk 2 lost, every other chunk in
     assert np.all(d["plugin_die/status"][~d.done] == sc.STATUS_NOT_COMPUTED)
     np.testing.assert_array_equal(d["x"][d.done], np.arange(40)[d.done])

@@ -3,7 +3,9 @@
 Both are 4D images, numpy shape (1, 1, ny, nx), axes RA---SIN, DEC--SIN, FREQ, STOKES
 (FITS order), with CDELT1 = -pixel (RA increases to the left), CDELT2 = +pixel, CRVAL3 = RESTFRQ
 = the frequency [Hz], CDELT3 = the bandwidth [Hz], CRVAL4 = 1 (Stokes I), RADESYS = FK5,
-EQUINOX = 2000. Observed images carry BMAJ, BMIN [deg] and BPA [deg E of N].
+EQUINOX = 2000. Observed images carry BMAJ, BMIN [deg] and BPA [deg E of N]; uv-mode images
+also the CLEAN record (CLNDECON, CLNITER, CLNMAJOR, CLNSTOP, CLNTHRES, CLNFLUX, CLNRMSIN, CLNRMSOU,
+CLNPEAK, CLNNITER, CLNGAIN, CLNMASK) and the noise (SIGIMAGE off-source robust RMS, SIGTHERM).
 
 Pixel convention (one for every sgdisc image): the source centre (disc centre and star) lies at
 the geometric centre of the n x n array, 0-based pixel ((n-1)/2, (n-1)/2) -- a pixel corner for
@@ -79,6 +81,26 @@ def write_observation(path, obs, overwrite=True, bandwidth_ghz=None):
     h["PWV"] = (obs.scene.pwv_mm, "precipitable water vapour [mm]")
     h["EXPOSURE"] = (obs.scene.time_s, "on-source time [s]")
     h["WEIGHTNG"] = (str(obs.scene.weighting), "imaging weights")
+    if "source_pixel" in obs.extras:  # uv mode with its own cell: CRVAL (the source) at its 0-based pixel
+        h["CRPIX1"] = h["CRPIX2"] = float(obs.extras["source_pixel"]) + 1.0
+    c = obs.extras.get("clean")
+    if c is not None:  # the CLEAN record (uv mode)
+        h["CLNDECON"] = (str(c["deconvolver"]), "CLEAN deconvolver (hogbom, multiscale)")
+        h["CLNITER"] = (int(c["iterations"]), "CLEAN components over all cycles")
+        h["CLNMAJOR"] = (int(c["n_major_cycles"]), "CLEAN major cycles")
+        h["CLNSTOP"] = (str(c["stop_reason"]), "CLEAN stop: threshold or max_iterations")
+        h["CLNTHRES"] = (float(c["threshold_jy_beam"]), "CLEAN threshold [Jy/beam]")
+        h["CLNFLUX"] = (float(c["clean_flux_jy"]), "CLEAN model flux [Jy]")
+        h["CLNRMSIN"] = (float(c["residual_rms_in_mask_jy_beam"]), "residual RMS in the mask [Jy/beam]")
+        h["CLNRMSOU"] = (float(c["residual_rms_outside_mask_jy_beam"]), "residual RMS outside the mask [Jy/beam]")
+        h["CLNPEAK"] = (float(c["peak_residual_in_mask_jy_beam"]), "peak |residual| in the mask [Jy/beam]")
+        h["CLNNITER"] = (int(obs.scene.clean_niter), "CLEAN iteration guard")
+        h["CLNGAIN"] = (float(obs.scene.clean_gain), "CLEAN loop gain")
+    if "mask_radius_arcsec" in obs.extras:
+        h["CLNMASK"] = (float(obs.extras["mask_radius_arcsec"]), "clean mask radius [arcsec]")
+    if "sigma_image_jy_beam" in obs.extras:
+        h["SIGIMAGE"] = (float(obs.extras["sigma_image_jy_beam"]), "robust off-source RMS of the image [Jy/beam]")
+        h["SIGTHERM"] = (float(obs.rms_jy_beam), "predicted thermal RMS [Jy/beam]")
     n = img.shape[0]  # the phase centre, pixel n//2 (0-based), in world coordinates
     pra, pdec = WCS(h).celestial.wcs_pix2world([[n // 2, n // 2]], 0)[0]
     h["OBSRA"] = (float(pra), "phase centre RA [deg] (pixel n//2)")

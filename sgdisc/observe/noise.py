@@ -33,6 +33,9 @@ __all__ = [
     "TRX_CASA4",
     "ALMA_BANDS_GHZ",
     "casa_band",
+    "alma_band",
+    "check_in_band",
+    "TAU_MAX",
     "check_named_band",
     "receiver_temperature",
     "ruze_efficiency",
@@ -62,6 +65,41 @@ ALMA_BANDS_GHZ = {
 }
 
 
+# Largest slant opacity tau0 X accepted (transmission e^-20 = 2e-9): beyond it T_sys ~ e^{tau X} 270 K
+# overflows to ~1e46 K inside the 552/752 GHz water lines, i.e. a sky that no receiver sees through.
+# The bands' windows stay far below it (220 GHz: tau0 = 0.06, 680 GHz: 1.4 at 1.262 mm); in-band water-line
+# cores are refused as well (448 GHz: tau0 = 33 at 1.262 mm).
+TAU_MAX = 20.0
+
+
+def alma_band(freq_ghz: float):
+    """The ALMA band (ALMA_BANDS_GHZ) holding ``freq_ghz`` (the higher one where bands 2 and 3
+    overlap), or None between bands and outside 35-950 GHz."""
+    f = float(freq_ghz)
+    inside = [b for b, (lo, hi) in ALMA_BANDS_GHZ.items() if lo <= f <= hi]
+    return max(inside) if inside else None
+
+
+def check_in_band(freq_ghz: float, where: str = "freq_ghz",
+                  hint: str = "give a receiver temperature trx in K to observe anyway") -> int:
+    """The ALMA band of ``freq_ghz``; ValueError naming the neighbouring bands where it falls
+    between receivers (no CASA receiver temperature exists there)."""
+    f = float(freq_ghz)
+    if not np.isfinite(f):
+        raise ValueError(f"{where} must be finite, got {freq_ghz!r}")
+    band = alma_band(f)
+    if band is not None:
+        return band
+    below = [b for b, (lo, hi) in ALMA_BANDS_GHZ.items() if hi < f]
+    above = [b for b, (lo, hi) in ALMA_BANDS_GHZ.items() if lo > f]
+    if not below or not above:
+        raise ValueError(f"{where} = {f:g} GHz is outside the ALMA frequency range 35-950 GHz")
+    b0, b1 = max(below), min(above)
+    raise ValueError(f"{where} = {f:g} GHz falls between ALMA band {b0} ({ALMA_BANDS_GHZ[b0][0]:g}-"
+                     f"{ALMA_BANDS_GHZ[b0][1]:g} GHz) and band {b1} ({ALMA_BANDS_GHZ[b1][0]:g}-"
+                     f"{ALMA_BANDS_GHZ[b1][1]:g} GHz): no ALMA receiver there ({hint})")
+
+
 def casa_band(freq_ghz: float) -> int:
     """CASA's band number for a frequency: the highest band whose lower edge is <= nu."""
     f = float(freq_ghz)
@@ -80,7 +118,8 @@ def check_named_band(band: int, freq_ghz: float) -> None:
 
 
 def receiver_temperature(freq_ghz: float, trx="casa6.7") -> float:
-    """Receiver temperature [K]: 'casa6.7' (default), 'casa4' (thesis era) or a number in K."""
+    """Receiver temperature [K]: 'casa6.7' (default), 'casa4' (thesis era) or a number in K.
+    The tables hold ALMA's receivers: a frequency between bands (check_in_band) needs a number."""
     if isinstance(trx, str):
         key = trx.lower().replace(" ", "")
         if key in ("casa6.7", "casa6", "casa67", "current"):
@@ -89,10 +128,12 @@ def receiver_temperature(freq_ghz: float, trx="casa6.7") -> float:
             table = TRX_CASA4
         else:
             raise ValueError(f"trx must be 'casa6.7', 'casa4' or a temperature in K, got {trx!r}")
+        check_in_band(freq_ghz)
         return float(table[casa_band(freq_ghz) - 1])
     val = float(trx)
     if not np.isfinite(val) or val <= 0:
         raise ValueError(f"trx must be positive, got {trx!r}")
+    casa_band(freq_ghz)  # 35-950 GHz
     return val
 
 
@@ -114,6 +155,10 @@ def system_temperature(freq_ghz, pwv_mm, elevation_deg, trx="casa6.7"):
         raise ValueError(f"elevation must lie in (0, 90] deg, got min {np.min(el):g}")
     airmass = 1.0 / np.sin(np.radians(el))
     tau = atm.zenith_opacity(freq_ghz, pwv_mm) * airmass
+    if np.any(tau > TAU_MAX):
+        raise ValueError(f"freq_ghz = {np.max(freq_ghz):g} GHz: the atmosphere is opaque (slant opacity "
+                         f"{np.max(tau):.3g} > {TAU_MAX:g} at PWV {np.max(pwv_mm):g} mm); choose a frequency in "
+                         "an ALMA band or a lower pwv_mm")
     t_ebb = atm.tebb_with_spillover(freq_ghz, pwv_mm, airmass)
     t_rx = receiver_temperature(freq_ghz, trx)
     occ = atm.planck_occupation

@@ -30,6 +30,57 @@ def _pos(x, unit, name, allow_zero=False):
     return val
 
 
+DECONVOLVERS = ("hogbom", "multiscale")
+
+
+def _check_imaging(sc) -> None:
+    """Validate (and normalise) the CLEAN and image-grid fields of a Scene (ValueError naming the field)."""
+    s = object.__setattr__
+    try:
+        niter = int(sc.clean_niter)
+    except (TypeError, ValueError):
+        raise ValueError(f"clean_niter must be an integer >= 1, got {sc.clean_niter!r}") from None
+    if niter < 1 or niter != sc.clean_niter:
+        raise ValueError(f"clean_niter must be an integer >= 1, got {sc.clean_niter!r}")
+    s(sc, "clean_niter", niter)
+    thr = float(sc.clean_threshold_rms)
+    if not np.isfinite(thr) or thr < 1.0:
+        raise ValueError(f"clean_threshold_rms must be >= 1 (x the thermal RMS: CLEAN below the noise "
+                         f"cleans noise), got {sc.clean_threshold_rms!r}")
+    s(sc, "clean_threshold_rms", thr)
+    g = float(sc.clean_gain)
+    if not 0.0 < g <= 1.0:
+        raise ValueError(f"clean_gain must lie in (0, 1], got {sc.clean_gain!r}")
+    s(sc, "clean_gain", g)
+    if sc.clean_mask_arcsec is not None:
+        s(sc, "clean_mask_arcsec", _pos(sc.clean_mask_arcsec, u.arcsec, "clean_mask_arcsec"))
+    if sc.deconvolver not in DECONVOLVERS:
+        raise ValueError(f"deconvolver must be one of {', '.join(DECONVOLVERS)}, got {sc.deconvolver!r}")
+    try:
+        sca = tuple(float(x) for x in (sc.scales if np.ndim(sc.scales) else [sc.scales]))
+    except (TypeError, ValueError):
+        raise ValueError(f"scales must be a list of numbers >= 0, got {sc.scales!r}") from None
+    if not sca or any(not np.isfinite(x) or x < 0 for x in sca):
+        raise ValueError(f"scales must be a non-empty list of numbers >= 0, got {sc.scales!r}")
+    s(sc, "scales", tuple(sorted(set(sca))))
+    if sc.scales_unit not in ("beam", "pixel"):
+        raise ValueError(f"scales_unit must be 'beam' or 'pixel', got {sc.scales_unit!r}")
+    b = float(sc.smallscalebias)
+    if not -1.0 <= b <= 1.0:
+        raise ValueError(f"smallscalebias must lie in [-1, 1] (tclean), got {sc.smallscalebias!r}")
+    s(sc, "smallscalebias", b)
+    cf = float(sc.cyclefactor)
+    if not np.isfinite(cf) or cf <= 0:
+        raise ValueError(f"cyclefactor must be positive, got {sc.cyclefactor!r}")
+    s(sc, "cyclefactor", cf)
+    if sc.imsize is not None:
+        if int(sc.imsize) != sc.imsize or int(sc.imsize) < 16:
+            raise ValueError(f"imsize must be an integer >= 16, got {sc.imsize!r}")
+        s(sc, "imsize", int(sc.imsize))
+    if sc.cell_arcsec is not None:
+        s(sc, "cell_arcsec", _pos(sc.cell_arcsec, u.arcsec, "cell_arcsec"))
+
+
 @dataclasses.dataclass(frozen=True)
 class Scene:
     """An ALMA observation setup.
@@ -43,8 +94,19 @@ class Scene:
     number to validate freq_ghz against; beam: optional fixed restoring beam (bmaj, bmin
     [arcsec], bpa [deg]) for beam mode; distance_pc: source distance (metadata);
     auto_tolerance: flux accuracy asked of beam mode when mode='auto'; n_channels: number
-    of channels of width bandwidth/n_channels (continuum: 1); clean_niter, clean_gain,
-    clean_mask_arcsec (radius; None = automatic), clean_threshold_rms (x thermal RMS).
+    of channels of width bandwidth/n_channels (continuum: 1).
+
+    Imaging (uv mode; as CASA tclean, ``sgdisc.observe.clean``): clean_threshold_rms: CLEAN
+    threshold in units of the predicted thermal RMS (>= 1; default 3: in the ~700 beams of the
+    default disc's mask pure noise exceeds 3 sigma in about two, so CLEAN stops where the masked
+    residual is noise-like); clean_niter: the iteration guard over all cycles (recorded when hit);
+    clean_gain; clean_mask_arcsec: mask radius (None = 1.2 x the 99 %-flux radius + one beam);
+    deconvolver: 'hogbom' or 'multiscale'; scales: multiscale scale sizes (support radius of the
+    scale function, ~ its FWHM), in beam FWHMs (scales_unit='beam', the geometric mean of the
+    restoring beam's axes) or pixels ('pixel', as tclean); smallscalebias: tclean's scale bias
+    (b_s = 1 - smallscalebias s / s_max); cyclefactor: tclean's (cycle threshold = cyclefactor x
+    max PSF sidelobe x peak residual, clipped to 0.05-0.8 of the peak); imsize, cell_arcsec: the
+    image grid (None: twice the model's size, the model's pixel).
     """
 
     freq_ghz: float = 220.0
@@ -63,10 +125,17 @@ class Scene:
     distance_pc: float = 140.0
     auto_tolerance: float = 0.1
     n_channels: int = 1
-    clean_niter: int = 2000
+    clean_niter: int = 100_000
     clean_gain: float = 0.1
     clean_mask_arcsec: Optional[float] = None
     clean_threshold_rms: float = 3.0
+    deconvolver: str = "hogbom"
+    scales: tuple = (0.0, 1.0, 3.0)
+    scales_unit: str = "beam"
+    smallscalebias: float = 0.0
+    cyclefactor: float = 1.0
+    imsize: Optional[int] = None
+    cell_arcsec: Optional[float] = None
     latitude_deg: float = arrays.ALMA_LATITUDE_DEG
 
     def __post_init__(self):
@@ -102,6 +171,7 @@ class Scene:
             raise ValueError(f"auto_tolerance must lie in (0, 1), got {self.auto_tolerance}")
         if int(self.n_channels) < 1:
             raise ValueError(f"n_channels must be >= 1, got {self.n_channels}")
+        _check_imaging(self)
 
     @classmethod
     def paper_band(cls, band: int, **kw) -> "Scene":

@@ -4,14 +4,17 @@
 
 Beam mode: image = (sky x PB) * Gaussian beam + beam-correlated noise of the predicted RMS.
 uv mode: Earth-rotation uv tracks of the configuration -> NUFFT visibilities of sky x PB ->
-radiometer noise per visibility -> imaging weights -> dirty image and PSF (NUFFT adjoint on a
-grid twice the model's size, as CASA's tclean run with 1024^2 for a 512^2 model) -> fitted
-restoring beam -> Hogbom CLEAN in a circular mask -> restored image.
+radiometer noise per visibility -> imaging weights -> dirty image and PSF (NUFFT adjoint on the
+image grid: ``Scene.imsize`` x ``Scene.cell_arcsec``, default twice the model's size, as CASA's
+tclean run with 1024^2 for a 512^2 model) -> fitted restoring beam -> CLEAN (Hogbom or multiscale)
+in a circular mask to a threshold, with major cycles from the visibilities
+(``sgdisc.observe.clean``) -> restored image -> the image's own noise (``noise_image``).
 
 The scene's declination defines the observation (uv tracks, elevations and the output WCS);
 the sky model's RA is kept. Pixel positions are kept: model pixel i is output pixel i (beam
-mode) or i + n/2 (uv mode, 2n grid), so the source centre stays at the array centre, FITS
-CRPIX = (N + 1)/2; the phase centre is pixel N//2 (see ``sgdisc.observe.fits``).
+mode) or i + n/2 (uv mode, default 2n grid), so the source centre stays at the array centre, FITS
+CRPIX = (N + 1)/2; the phase centre is pixel N//2 (see ``sgdisc.observe.fits``). With another
+cell the source lies at N//2 + ((n-1)/2 - n//2) pixel/cell (``extras["source_pixel"]``, CRPIX).
 """
 
 from __future__ import annotations
@@ -27,7 +30,9 @@ import numpy as np
 from . import arrays, noise
 from . import uv as uvm
 from .beam import Beam, _kernel_ft, beam_area_pixels, fit_psf, noise_kernel_ft, padded_shape
-from .clean import circular_mask, hogbom, restore
+from . import noise_image
+from .clean import circular_mask, restore
+from .clean import clean as clean_image
 from .scene import Scene, SkyModel
 
 __all__ = ["Coverage", "Observation", "coverage", "make_beam_observer", "make_uv_observer", "predict_beam", "predict_rms", "choose_mode",
@@ -95,9 +100,12 @@ class Observation:
             "npix": int(self.image.shape[0]),
         }
         for k in ("rms_measured_jy_beam", "n_visibilities", "mrs_arcsec", "clean_iterations",
-                  "elevation_min_deg", "elevation_max_deg", "tsys_k"):
+                  "elevation_min_deg", "elevation_max_deg", "tsys_k", "sigma_thermal_jy_beam",
+                  "sigma_image_jy_beam", "mask_radius_arcsec"):
             if k in self.extras:
                 d[k] = float(self.extras[k]) if not isinstance(self.extras[k], int) else self.extras[k]
+        if "clean" in self.extras:
+            d["clean"] = dict(self.extras["clean"])
         return d
 
 
@@ -232,58 +240,113 @@ def _noisy_vis(vis, sigma_i, key):
     return vis + n, n
 
 
+def image_grid(scene: Scene, npix: int, pixel_arcsec: float):
+    """(N, cell [arcsec]) of the uv-mode image: ``scene.imsize`` / ``scene.cell_arcsec``, else twice
+    the model's size at the model's pixel (as tclean run at 1024^2 for a 512^2 model)."""
+    N = 2 * npix if scene.imsize is None else int(scene.imsize)
+    cell = pixel_arcsec if scene.cell_arcsec is None else float(scene.cell_arcsec)
+    return N, cell
+
+
+def scales_pixels(scene: Scene, beam: Beam, cell_arcsec: float) -> tuple:
+    """Multiscale scale sizes [pixels] from ``scene.scales`` (beam FWHMs, sqrt(bmaj bmin), or pixels)."""
+    if scene.scales_unit == "pixel":
+        return tuple(float(s) for s in scene.scales)
+    fwhm = np.sqrt(beam.bmaj * beam.bmin) / cell_arcsec
+    return tuple(float(s) * fwhm for s in scene.scales)
+
+
 def make_uv_observer(scene: Scene, npix: int, pixel_arcsec: float, mask_radius_arcsec: float,
                      cov: Optional[Coverage] = None, eps: float = 1e-6):
     """Factory for interferometer mode: the scene constants (coverage, imaging weights, PSF, fitted
     restoring beam, predicted RMS, clean mask) are computed once for an ``npix``^2 model of
     ``pixel_arcsec`` pixels; returns ``(fn, info)`` with
     ``fn(image_jy_per_pixel, key, add_noise=True, clean=True) -> dict`` of numpy arrays
-    (image, dirty, model, residual, noise_image, vis) and scalars (clean_iterations, flux_recovered_jy).
-    The images are 2 npix x 2 npix (as CASA's tclean at 1024^2 for a 512^2 model)."""
+    (image, dirty, model, residual, noise_image, vis) and scalars (clean_iterations,
+    flux_recovered_jy, sigma_image_jy_beam) and the CLEAN record ``clean`` (dict).
+
+    The image grid is ``scene.imsize`` x ``scene.cell_arcsec`` (default 2 npix x the model's
+    pixel). CLEAN (``sgdisc.observe.clean.clean``) runs to ``scene.clean_threshold_rms`` x the
+    predicted RMS in the mask, major cycles from the visibilities."""
     cov = coverage(scene) if cov is None else cov
     qmax = float(np.max(np.hypot(cov.u, cov.v)))
     dx = np.radians(pixel_arcsec / 3600.0)
+    N, cell = image_grid(scene, npix, pixel_arcsec)
+    dxo = np.radians(cell / 3600.0)
+    lim = np.degrees(0.5 / qmax) * 3600
     if qmax * dx >= 0.5:
         raise ValueError(
             f"pixel_arcsec = {pixel_arcsec:g} is too coarse for the longest baseline: uv mode "
-            f"needs pixel < {np.degrees(0.5 / qmax) * 3600:.3g}\" (lambda / 2 B_max)"
+            f"needs pixel < {lim:.3g}\" (lambda / 2 B_max)"
         )
-    N = 2 * npix
+    if qmax * dxo >= 0.5:
+        raise ValueError(f"cell_arcsec = {cell:g} is too coarse for the longest baseline: the image needs "
+                         f"cell < {lim:.3g}\" (lambda / 2 B_max)")
+    r_pix = mask_radius_arcsec / cell
+    if r_pix > N // 2 - 2:
+        raise ValueError(f"clean_mask_arcsec: the mask radius {mask_radius_arcsec:.4g}\" reaches outside the "
+                         f"{N} x {cell:.4g}\" image (half-width {(N // 2 - 2) * cell:.4g}\"); enlarge imsize or "
+                         "shrink the mask")
+    if r_pix < 0.5:
+        raise ValueError(f"clean_mask_arcsec: the mask radius {mask_radius_arcsec:.4g}\" is below half a cell "
+                         f"({cell:.4g}\")")
     pb = jnp.asarray(uvm.primary_beam((npix, npix), pixel_arcsec, scene.freq_ghz))
     u, v = jnp.asarray(cov.u), jnp.asarray(cov.v)
     sigma_i = jnp.asarray(cov.sigma_vis) / np.sqrt(2.0 * scene.n_channels)  # Stokes I, per part
-    w = _weights(cov, scene, N, pixel_arcsec)
-    psf = uvm.dirty_beam(w, u, v, N, dx, eps=eps)
+    w = _weights(cov, scene, N, cell)
+    psf = uvm.dirty_beam(w, u, v, N, dxo, eps=eps)
     h = min(64, N // 2)
-    beam = fit_psf(np.asarray(psf[N // 2 - h : N // 2 + h, N // 2 - h : N // 2 + h]), pixel_arcsec)
+    beam = fit_psf(np.asarray(psf[N // 2 - h : N // 2 + h, N // 2 - h : N // 2 + h]), cell)
     rms = predict_rms(cov, w, scene.n_channels)
-    mask = circular_mask((N, N), mask_radius_arcsec / pixel_arcsec)
-    box = 2 * int(np.ceil(mask_radius_arcsec / pixel_arcsec)) + 1
-    psf_c = psf if 2 * box <= N else uvm.dirty_beam(w, u, v, 2 * N, dx, eps=eps)
-    area = beam_area_pixels(beam, pixel_arcsec)
+    mask = circular_mask((N, N), r_pix)
+    m_box = 2 * int(np.ceil(r_pix)) + 1
+    scales = scales_pixels(scene, beam, cell) if scene.deconvolver == "multiscale" else (0.0,)
+    need = 2 * (m_box + 2 * int(np.ceil(max(scales))))
+    psf_c = psf if need <= N else uvm.dirty_beam(w, u, v, need + need % 2, dxo, eps=eps)
+    area = beam_area_pixels(beam, cell)
+    threshold = scene.clean_threshold_rms * rms
+    region = noise_image.off_source_region((N, N), mask, beam, cell, scene.freq_ghz)
+    n_mod = (npix - 1) / 2.0 - npix // 2  # source centre - phase centre, model pixels (0 or -1/2)
+    source_pixel = N // 2 + n_mod * pixel_arcsec / cell  # 0-based, both axes
 
     def fn(image, key, add_noise: bool = True, clean: bool = True) -> dict:
         vis0 = uvm.visibilities_nufft(jnp.asarray(image) * pb, u, v, dx, eps=eps)
         vis, nvis = _noisy_vis(vis0, sigma_i if add_noise else jnp.zeros_like(sigma_i), key)
-        dirty = uvm.dirty_image(vis, w, u, v, N, dx, eps=eps)
-        noise_img = uvm.dirty_image(nvis, w, u, v, N, dx, eps=eps) if add_noise else jnp.zeros_like(dirty)
+        dirty = uvm.dirty_image(vis, w, u, v, N, dxo, eps=eps)
+        noise_img = uvm.dirty_image(nvis, w, u, v, N, dxo, eps=eps) if add_noise else jnp.zeros_like(dirty)
         if clean:
             def residual_fn(model):  # exact major cycle: dirty image of V - V_model
-                vm = uvm.visibilities_nufft(model, u, v, dx, eps=eps)
-                return uvm.dirty_image(vis - vm, w, u, v, N, dx, eps=eps)
+                vm = uvm.visibilities_nufft(model, u, v, dxo, eps=eps)
+                return uvm.dirty_image(vis - vm, w, u, v, N, dxo, eps=eps)
 
-            model, resid, nit = hogbom(dirty, psf_c, mask, scene.clean_gain, scene.clean_niter,
-                                       scene.clean_threshold_rms * rms, residual_fn=residual_fn)
-            restored = restore(model, resid, beam, pixel_arcsec)
+            res = clean_image(dirty, psf_c, mask, threshold, residual_fn=residual_fn, gain=scene.clean_gain,
+                              niter=scene.clean_niter, cyclefactor=scene.cyclefactor,
+                              deconvolver=scene.deconvolver, scales_pix=scales,
+                              smallscalebias=scene.smallscalebias)
+            model, resid = res.model, res.residual
+            restored = np.asarray(restore(model, resid, beam, cell))
+            rec = res.record(mask)
         else:
-            model, resid, nit, restored = jnp.zeros_like(dirty), dirty, 0, dirty
-        restored = np.asarray(restored)
+            model, resid = np.zeros(dirty.shape), np.asarray(dirty)
+            restored = np.asarray(dirty)
+            rec = {"iterations": 0, "n_major_cycles": 0, "stop_reason": "not_cleaned", "clean_flux_jy": 0.0,
+                   "threshold_jy_beam": float(threshold), "deconvolver": "none",
+                   "peak_residual_in_mask_jy_beam": float(np.max(np.abs(resid[mask]))),
+                   "residual_rms_in_mask_jy_beam": float(np.sqrt(np.mean(resid[mask] ** 2))),
+                   "residual_rms_outside_mask_jy_beam": float(np.sqrt(np.mean(resid[~mask] ** 2)))}
+        resid = np.asarray(resid)
         return {"image": restored, "dirty": np.asarray(dirty), "model": np.asarray(model),
-                "residual": np.asarray(resid), "noise_image": np.asarray(noise_img), "vis": np.asarray(vis),
-                "clean_iterations": int(nit), "flux_recovered_jy": float(np.sum(restored[mask]) / area)}
+                "residual": resid, "noise_image": np.asarray(noise_img), "vis": np.asarray(vis),
+                "clean_iterations": int(rec["iterations"]), "clean": rec,
+                "sigma_image_jy_beam": noise_image.sigma_image(restored, region),
+                "noise_power_image": noise_image.image_noise_power(resid, region),
+                "flux_recovered_jy": float(np.sum(restored[mask]) / area)}
 
     info = {"beam": beam, "rms_jy_beam": rms, "coverage": cov, "psf": np.asarray(psf), "weights": np.asarray(w),
-            "mask": mask, "beam_area_pix": area}
+            "mask": mask, "beam_area_pix": area, "off_source_region": region, "imsize": N, "cell_arcsec": cell,
+            "scales_pix": scales, "source_pixel": source_pixel,
+            "noise_power_thermal": noise_image.thermal_noise_power(np.asarray(w), cov.sigma_vis, cov.u, cov.v, N,
+                                                                   cell, rms)}
     return fn, info
 
 
@@ -298,11 +361,19 @@ def clean_mask_radius_arcsec(sky: SkyModel, scene: Scene, cov: Coverage) -> floa
 
 def observe_uv(sky: SkyModel, scene: Scene, key, cov: Optional[Coverage] = None, reason="requested",
                eps: float = 1e-6, clean: bool = True, add_noise: bool = True):
-    """Interferometer mode (see module docstring). Image size 2 n x 2 n of the model's pixels.
+    """Interferometer mode (see module docstring). Image ``scene.imsize`` x ``scene.cell_arcsec``
+    (default 2 n x 2 n of the model's pixels).
 
     ``eps``: NUFFT relative tolerance; ``clean=False`` returns the dirty image; ``add_noise=False``
     leaves the thermal noise out (the CLEAN threshold still uses the predicted RMS). The clean
-    mask radius is ``scene.clean_mask_arcsec`` or 1.2 x the 99 %-flux radius plus one beam."""
+    mask radius is ``scene.clean_mask_arcsec`` or 1.2 x the 99 %-flux radius plus one beam.
+
+    ``extras`` holds the arrays (vis, weights, psf, dirty, model, residual, noise_image, mask,
+    off_source_region, noise_power_image, noise_power_thermal), the CLEAN record ``clean``
+    (iterations, n_major_cycles, stop_reason, clean_flux_jy, threshold_jy_beam, deconvolver,
+    residual_rms_in/outside_mask_jy_beam, peak_residual_in_mask_jy_beam...),
+    ``sigma_thermal_jy_beam`` (= rms_jy_beam, predicted) and ``sigma_image_jy_beam`` (robust RMS
+    of the restored image off the source, ``sgdisc.observe.noise_image``)."""
     cov = coverage(scene) if cov is None else cov
     r_mask = clean_mask_radius_arcsec(sky, scene, cov)
     fn, info = make_uv_observer(scene, sky.npix, sky.pixel_arcsec, r_mask, cov, eps)
@@ -310,12 +381,16 @@ def observe_uv(sky: SkyModel, scene: Scene, key, cov: Optional[Coverage] = None,
     tsys = noise.system_temperature(scene.freq_ghz, scene.pwv_mm, float(np.max(cov.elevation_deg)), scene.trx)
     noise_img = out.pop("noise_image")
     return Observation(
-        image=out.pop("image"), pixel_arcsec=sky.pixel_arcsec, freq_ghz=scene.freq_ghz, beam=info["beam"],
+        image=out.pop("image"), pixel_arcsec=info["cell_arcsec"], freq_ghz=scene.freq_ghz, beam=info["beam"],
         rms_jy_beam=info["rms_jy_beam"], sigma_vis_jy=cov.sigma_vis_rms, mode="uv", mode_reason=reason,
         flux_model_jy=sky.flux_jy, flux_recovered_jy=out.pop("flux_recovered_jy"), scene=scene,
         ra_deg=sky.ra_deg, dec_deg=scene.dec_deg,
         extras={**out, "psf": info["psf"], "weights": info["weights"], "noise_image": noise_img,
+                "mask": info["mask"], "off_source_region": info["off_source_region"],
+                "noise_power_thermal": info["noise_power_thermal"],
+                "sigma_thermal_jy_beam": info["rms_jy_beam"],
                 "rms_measured_jy_beam": float(np.std(noise_img)), "mask_radius_arcsec": r_mask,
+                "source_pixel": info["source_pixel"],
                 "n_visibilities": cov.n_vis, "mrs_arcsec": cov.mrs_arcsec,
                 "elevation_min_deg": float(cov.elevation_deg.min()),
                 "elevation_max_deg": float(cov.elevation_deg.max()), "tsys_k": float(tsys)},

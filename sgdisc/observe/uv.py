@@ -156,13 +156,21 @@ def parse_weighting(weighting):
 
 
 def _cell_density(u, v, w, npix, pixel_rad):
-    """Sum of natural weights per uv cell (cell 1/(npix dx)), both Hermitian halves."""
+    """Sum of natural weights per uv cell (cell 1/(npix dx)), both Hermitian halves.
+
+    A visibility falls in cell floor(u / du + npix//2), as CASA's weight density assigns it
+    (``Int(uscale u + uorigin)``, truncation of a positive number; casacore VisImagingWeight /
+    VisSetUtil): the cells are not centred on the uv origin, so a visibility and its conjugate
+    land in cells that are not mirror images. Rounding instead (cells centred on multiples of du)
+    leaves beam and thermal RMS unchanged to 0.3 % but changes the weights of the shortest spacings:
+    on the default disc the noise-free dirty image's off-source RMS was 370 / 217 uJy/beam at
+    220 / 680 GHz against tclean's 411 / 296; with truncation it is 415 / 294 (docs/observe.md)."""
     du = 1.0 / (npix * pixel_rad)
     uu = jnp.concatenate([u, -u])
     vv = jnp.concatenate([v, -v])
     ww = jnp.concatenate([w, w])
-    iu = jnp.clip(jnp.round(uu / du).astype(jnp.int32) + npix // 2, 0, npix - 1)
-    iv = jnp.clip(jnp.round(vv / du).astype(jnp.int32) + npix // 2, 0, npix - 1)
+    iu = jnp.clip(jnp.floor(uu / du + npix // 2).astype(jnp.int32), 0, npix - 1)
+    iv = jnp.clip(jnp.floor(vv / du + npix // 2).astype(jnp.int32), 0, npix - 1)
     flat = iv * npix + iu
     grid = jnp.zeros(npix * npix, ww.dtype).at[flat].add(ww)
     return grid, flat[: u.size]
@@ -171,7 +179,8 @@ def _cell_density(u, v, w, npix, pixel_rad):
 def imaging_weights(u, v, sigma, weighting, npix, pixel_rad):
     """Imaging weights as in CASA tclean (Briggs 1995): natural 1/sigma^2; uniform w/W_k;
     Briggs w / (1 + W_k f^2), f^2 = (5 10^-R)^2 / (sum_k W_k^2 / sum_i w_i), W_k the
-    gridded natural weight of the visibility's cell (cell = 1/(npix pixel))."""
+    gridded natural weight of the visibility's cell (cell = 1/(npix pixel), CASA's cell
+    assignment: :func:`_cell_density`)."""
     kind, robust = parse_weighting(weighting)
     uf, vf = jnp.ravel(u), jnp.ravel(v)
     w = jnp.broadcast_to(1.0 / jnp.asarray(sigma) ** 2, jnp.shape(u)).ravel()

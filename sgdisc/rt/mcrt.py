@@ -547,7 +547,9 @@ def run_mcrt(grid: SphericalGrid, rho, opacities, star: Star | None, n_packets: 
     L_tot = L_star + L_ext + L_heat
     if L_tot <= 0:
         raise ValueError("no source: give a star, t_ext > 0 or a heat_source")
-    cfg = config._replace(use_ext=L_ext > 0, use_heat=L_heat > 0, hg=bool(np.any(np.asarray(tb.g) != 0)))
+    # n_streams only splits the work on the host: the compiled loop is the same (one compile)
+    cfg = config._replace(use_ext=L_ext > 0, use_heat=L_heat > 0, hg=bool(np.any(np.asarray(tb.g) != 0)),
+                          n_streams=1)
     sp, sa = alias_table(np.diff(np.concatenate([[0.0], star_cdf])))
     ep, ea = alias_table(np.diff(np.concatenate([[0.0], ext_cdf])))
     src = dict(star_prob=jnp.asarray(sp), star_alias=jnp.asarray(sa), ext_prob=jnp.asarray(ep), ext_alias=jnp.asarray(ea),
@@ -558,7 +560,7 @@ def run_mcrt(grid: SphericalGrid, rho, opacities, star: Star | None, n_packets: 
     if key is None:
         key = jax.random.key(seed)
     n = int(n_packets)
-    n_str = max(1, min(int(cfg.n_streams), n))
+    n_str = max(1, min(int(config.n_streams), n))
     args = (jnp.asarray(rho_flat), jnp.asarray(vol_flat), tb, g, src, jnp.int64(max_steps), jnp.float64(mrw_gamma))
     if n_str == 1:
         st = _mc_loop_jit(key, jnp.int64(n), L_tot / n, *args, cfg)
