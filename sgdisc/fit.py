@@ -190,10 +190,28 @@ def image_data_from_observation(obs) -> ImageData:
                      rms_jy_beam=float(obs.rms_jy_beam), freq_ghz=float(obs.freq_ghz), mode=obs.mode)
 
 
-def write_vis_data(path, data: VisData) -> None:
-    """Save visibilities as .npz: u, v [lambda], vis (complex), sigma [Jy per part], freq_ghz."""
+def write_vis_data(path, data: VisData, run_id=None) -> None:
+    """Save visibilities as .npz: u, v [lambda], vis (complex), sigma [Jy per part], freq_ghz, and
+    ``run_id`` (``sgdisc run``'s config + version hash) when given."""
+    extra = {} if run_id is None else {"run_id": str(run_id)}
     np.savez(path, u=np.asarray(data.u), v=np.asarray(data.v), vis=np.asarray(data.vis, np.complex128),
-             sigma=np.asarray(data.sigma), freq_ghz=float(data.freq_ghz))
+             sigma=np.asarray(data.sigma), freq_ghz=float(data.freq_ghz), **extra)
+
+
+def file_run_id(path):
+    """The sgdisc run id a file carries (FITS keyword SGRUNID of an image or UVFITS file, key
+    ``run_id`` of an .npz), or None (files from other tools, or from before run ids)."""
+    if _is_fits(path):
+        from astropy.io import fits as _fits
+
+        with _fits.open(path) as hdul:
+            v = hdul[0].header.get("SGRUNID")
+        return None if v is None else str(v)
+    try:
+        with np.load(path) as z:
+            return str(z["run_id"]) if "run_id" in z.files else None
+    except (OSError, ValueError):
+        return None
 
 
 def _is_fits(path) -> bool:

@@ -156,6 +156,10 @@ def run_fit(args) -> int:
         data = fit.read_vis_data(args.uv)
         if abs(data.freq_ghz - img.freq_ghz) > 1e-6 * img.freq_ghz:
             raise ValueError(f"uv: visibilities at {data.freq_ghz:g} GHz but the image at {img.freq_ghz:g} GHz")
+        rid_img, rid_vis = fit.file_run_id(args.obs), fit.file_run_id(args.uv)
+        if rid_img is not None and rid_vis is not None and rid_img != rid_vis:
+            raise ValueError(f"uv: {args.uv} is from sgdisc run {rid_vis} but {args.obs} from run {rid_img} "
+                             "(a file left from another run?); give the image and visibilities of one run")
     else:
         data = img
         if img.mode == "uv":

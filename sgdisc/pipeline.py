@@ -637,8 +637,10 @@ def _verdict(res) -> str:
         return "blind search off"
     if res.status != "ok":
         return f"{res.status} ({res.method})"
+    fap = res.false_alarm_probability
+    fap_s = f"< {fap:.0e}" if "gumbel-floor" in res.method else f"{fap:.2g}"  # blind.FAP_FLOOR: beyond the tail
     return (f"{'DETECTED' if res.detected else 'not detected'}: statistic {res.statistic:.3g}, FAP "
-            f"{res.false_alarm_probability:.2g} (threshold {res.fap_threshold:g}, 3 sigma), best m = {res.best_m}; "
+            f"{fap_s} (threshold {res.fap_threshold:g}, 3 sigma), best m = {res.best_m}; "
             f"p_detected = {res.p_detected:.2f} +- {res.p_detected_error:.2f} ({res.n_real} realisations, "
             f"{res.n_null} null)")
 
@@ -1085,14 +1087,20 @@ def _run_stages(cfg, out_dir, *, write, previews, log, stop_after, force, extra)
         }
         if write:
             write_sky_model(out / f"sky_{tag}.fits", sky, object_name="sgdisc run")
-            write_observation(out / f"obs_{tag}.fits", obs)
+            write_observation(out / f"obs_{tag}.fits", obs, run_id=(extra or {}).get("run_id"))
             if obs.mode == "uv":  # the visibilities, for `sgdisc fit --uv`
                 from . import fit as _fit
 
-                _fit.write_vis_data(out / f"vis_{tag}.npz", _fit.vis_data_from_observation(obs))
+                _fit.write_vis_data(out / f"vis_{tag}.npz", _fit.vis_data_from_observation(obs),
+                                 run_id=(extra or {}).get("run_id"))
                 from .observe import uvfits as _uvfits  # the same visibilities as UVFITS (CASA, pyuvdata)
 
                 _uvfits.write_uvfits(out / f"vis_{tag}.uvfits", _uvfits.from_observation(obs, object_name="sgdisc run"))
+                if (extra or {}).get("run_id"):  # the run id, as in the image (sgdisc fit checks they match)
+                    from astropy.io import fits as _afits
+
+                    _afits.setval(out / f"vis_{tag}.uvfits", "SGRUNID", value=str(extra["run_id"]),
+                                  comment="sgdisc run id (config + version hash)")
             if previews:
                 resid = _residual_map(obs, sky_null, blind_ex, scenes[f], geom_sky)
                 _preview(out / f"preview_{tag}.png", sky.image, obs.image, pix, sigma_img, obs.beam,

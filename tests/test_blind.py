@@ -259,3 +259,11 @@ def test_detect_config_keys():
                      ({"detect": {"n_real": 2.5}}, "detect.n_real")):
         with pytest.raises(ValueError, match=key):
             pipeline.validate_config(doc)
+
+
+def test_fap_gumbel_tail_is_floored_far_beyond_the_null():
+    """Far beyond the null sample the Gumbel extrapolation means only 'beyond': reported as the floor."""
+    null = np.random.default_rng(3).gumbel(10.0, 1.0, 200)
+    fap, how = blind.false_alarm_probability([9.0, 17.0, 500.0], null)
+    assert how[0] == "empirical" and how[1] == "gumbel" and how[2] == "gumbel-floor"
+    assert fap[2] == blind.FAP_FLOOR and blind.FAP_FLOOR < fap[1] < 1e-2  # sf(17; 10, 1) ~ 9e-4

@@ -15,7 +15,8 @@ from sgdisc.rt import thin
 
 # the tiny scene of tests/test_pipeline.py: small, so that the images are ~50 pixels
 TINY = {"seed": 1, "disc": {"mdot_msun_yr": 1e-7, "r_out_au": 30.0}, "spiral": {"m": 4},
-        "scene": {"freq_ghz": [345.0], "distance_pc": 50.0, "array": "C40-3", "time_s": 600.0, "mode": "beam"}}
+        "scene": {"freq_ghz": [345.0], "distance_pc": 50.0, "array": "C40-3", "time_s": 600.0, "mode": "beam"},
+        "detect": {"blind": False}}  # the blind search is not on the batched path (tests/test_blind.py has it)
 KW = dict(array="C40-3", time_s=600.0)
 STAR = rt.Star(2.325 * const.R_SUN, 4350.0, const.M_SUN)
 

@@ -8,7 +8,8 @@ mcrt-2d for the 50 pc disc), all 20 sizes, the beam/3 grid, uv mode, 2e4 packets
 spiral statistic is debiased for its MC noise). Tolerances: auto's S/N_spiral within its stated
 model error (pipeline.SEMI_ANALYTIC_SNR_REL_ERROR = 25 %; measured 14 % against mcrt-2d and 12 %
 against max here) and the flux within 10 % (measured 4-5 %); the verdict (p >= 0.5) must agree
-wherever auto calls it robust.
+wherever auto calls it robust. These compare temperature models through the oracle S/N, so the
+blind search (tests/test_blind.py, tests/test_pipeline.py) is switched off here.
 """
 
 import functools
@@ -20,10 +21,10 @@ from sgdisc import pipeline
 SCENES = [
     # a resolved detection: 40 au disc at 50 pc with C40-7 (auto S/N ~ 52)
     {"disc": {"mdot_msun_yr": 1e-7, "r_out_au": 40.0}, "spiral": {"m": "auto"},
-     "scene": {"freq_ghz": [220.0], "distance_pc": 50.0, "array": "C40-7"}},
+     "scene": {"freq_ghz": [220.0], "distance_pc": 50.0, "array": "C40-7"}, "detect": {"blind": False}},
     # an unresolved non-detection: the same disc at 140 pc with C40-6 (auto S/N ~ 3)
     {"disc": {"mdot_msun_yr": 1e-7, "r_out_au": 40.0}, "spiral": {"m": "auto"},
-     "scene": {"freq_ghz": [220.0], "distance_pc": 140.0, "array": "C40-6"}},
+     "scene": {"freq_ghz": [220.0], "distance_pc": 140.0, "array": "C40-6"}, "detect": {"blind": False}},
 ]
 REFERENCE = {"temperature": "mcrt-2d", "n_photons": 100_000}
 

@@ -65,8 +65,10 @@ def write_sky_model(path, sky: SkyModel, bandwidth_ghz=7.5, overwrite=True, obje
     fits.PrimaryHDU(sky.image[None, None].astype(np.float64), header=h).writeto(path, overwrite=overwrite)
 
 
-def write_observation(path, obs, overwrite=True, bandwidth_ghz=None):
-    """Write an observed image in Jy/beam with BMAJ/BMIN/BPA and the summary as HISTORY/keywords."""
+def write_observation(path, obs, overwrite=True, bandwidth_ghz=None, run_id=None):
+    """Write an observed image in Jy/beam with BMAJ/BMIN/BPA and the summary as HISTORY/keywords;
+    ``run_id`` (``sgdisc run``'s hash of config + version) goes into SGRUNID, so that ``sgdisc fit``
+    can check that an image and its visibilities come from the same run."""
     bw = obs.scene.bandwidth_ghz if bandwidth_ghz is None else bandwidth_ghz
     img = np.asarray(obs.image, dtype=np.float64)
     h = sky_header(img.shape[0], obs.pixel_arcsec, obs.freq_ghz, obs.ra_deg, obs.dec_deg, bw, "Jy/beam")
@@ -81,6 +83,8 @@ def write_observation(path, obs, overwrite=True, bandwidth_ghz=None):
     h["PWV"] = (obs.scene.pwv_mm, "precipitable water vapour [mm]")
     h["EXPOSURE"] = (obs.scene.time_s, "on-source time [s]")
     h["WEIGHTNG"] = (str(obs.scene.weighting), "imaging weights")
+    if run_id is not None:
+        h["SGRUNID"] = (str(run_id), "sgdisc run id (config + version hash)")
     if "source_pixel" in obs.extras:  # uv mode with its own cell: CRVAL (the source) at its 0-based pixel
         h["CRPIX1"] = h["CRPIX2"] = float(obs.extras["source_pixel"]) + 1.0
     c = obs.extras.get("clean")
