@@ -104,6 +104,12 @@ def _choice(where, v, options):
     return v
 
 
+def _bool(where, v):
+    if not isinstance(v, bool):
+        raise ValueError(f"{where}: must be true or false, got {v!r}")
+    return v
+
+
 def _str(where, v):
     if not isinstance(v, str) or not v:
         raise ValueError(f"{where}: must be a non-empty string, got {v!r}")
@@ -156,9 +162,7 @@ def _check_value(section, key, v, cfg):
         return _num(w, v, positive=True)
     if section == "dust":
         if key == "trapping":
-            if not isinstance(v, bool):
-                raise ValueError(f"{w}: must be true or false, got {v!r}")
-            return v
+            return _bool(w, v)
         if key == "n_sizes":
             return _num(w, v, integer=True, lo=1, hi=200)
         if (section, key) in RANGES:
@@ -175,9 +179,7 @@ def _check_value(section, key, v, cfg):
                 raise ValueError(f"{w}: must list at least one frequency")
             return [_num(f"{w}[{i}]", x, lo=35.0, hi=950.0) for i, x in enumerate(vals)]
         if key == "allow_any_frequency":
-            if not isinstance(v, bool):
-                raise ValueError(f"{w}: must be true or false, got {v!r}")
-            return v
+            return _bool(w, v)
         if key == "trx":
             if isinstance(v, str):
                 return _choice(w, v, ("casa6.7", "casa4"))
@@ -218,9 +220,7 @@ def _check_value(section, key, v, cfg):
         return _num(w, v, positive=True)
     if section == "detect":  # the blind search (sgdisc.blind)
         if key == "blind":
-            if not isinstance(v, bool):
-                raise ValueError(f"{w}: must be true or false, got {v!r}")
-            return v
+            return _bool(w, v)
         if key == "n_null":
             return _num(w, v, integer=True, lo=20, hi=100000)
         return _num(w, v, integer=True, lo=0, hi=100000)  # n_real
