@@ -57,7 +57,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from sgdisc import blind, detect, detect_map, pipeline  # noqa: F401  (pipeline registers 'detect')
+from sgdisc import blind, detect, detect_map, detect_scan, pipeline  # noqa: F401  (detect_scan: the 'detect' set)
 from sgdisc import constants as const
 
 jax.config.update("jax_enable_x64", True)
@@ -88,7 +88,7 @@ def _options():
     import tomllib
 
     doc = tomllib.loads((ROOT / "examples" / "scan_detect_map.toml").read_text())
-    opt = dict(pipeline.DETECT_OPTIONS)
+    opt = dict(detect_scan.DETECT_OPTIONS)
     opt.update({k: v for k, v in doc["detect"].items() if k in opt})
     return opt
 
@@ -127,8 +127,8 @@ def _disc_scene(freq, mdot, r_out, t_irr, opt):
                           np.array([0.01]), np.array([1.0]) * const.AU, np.array([r_out]) * const.AU)
     flags = detect_map._disc_flags(prof)
     r_edge = float(flags["r_edge_au"][0])
-    pix, npix = pipeline._detect_map_grid(freq, DISTANCE, r_edge, opt)
-    scene = pipeline._detect_map_scene(freq, DISTANCE, pix, npix, opt)
+    pix, npix = detect_scan._detect_map_grid(freq, DISTANCE, r_edge, opt)
+    scene = detect_scan._detect_map_scene(freq, DISTANCE, pix, npix, opt)
     st, sp = pipeline.DEFAULT_CONFIG["star"], pipeline.DEFAULT_CONFIG["spiral"]
     star = Star(st["radius_rsun"] * const.R_SUN, st["teff_k"], const.M_SUN)
     r = detect_map.detect_batch(scene, None, None, profile=prof, m=10.0, a_au=sp["a_au"], b=sp["b"], t_irr_k=t_irr,

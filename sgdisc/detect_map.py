@@ -51,6 +51,7 @@ import numpy as np
 from . import constants as const
 from . import detect
 from .blackbody import planck_nu
+from .config import pwv_for
 
 __all__ = ["MapScene", "make_map_scene", "map_grid", "scene_pixel", "field_for", "MIN_SUB_PER_RADIUS", "detect_batch", "npix_for", "NPIX_LADDER", "ERASED_MASS_FRACTION",
            "QUANTITIES", "sky_images"]
@@ -111,8 +112,6 @@ class MapScene:
 
 
 def _pwv(freq_ghz, pwv_mm):
-    from .pipeline import pwv_for
-
     return pwv_for(freq_ghz, pwv_mm)
 
 

@@ -48,6 +48,7 @@ __all__ = [
     "PARAM_NAMES", "ParamSpec", "DEFAULT_SPECS", "ImageData", "VisData", "ThinDiscModel", "ImageLoss", "UVLoss",
     "FitProblem", "StartResult", "MFit", "FitResult", "fit", "fit_m", "laplace", "goodness_of_fit",
     "read_image_data", "read_vis_data", "write_vis_data", "vis_data_from_observation", "image_data_from_observation",
+    "image_noise_power_off_source",
     "edge_taper", "corner_plot",
 ]
 
@@ -57,7 +58,7 @@ C_M_S = 2.99792458e8
 from .observe import uv as _uv  # noqa: F401,E402  (restores jax-finufft's vmap rule on JAX 0.10)
 
 PARAM_NAMES = ("log_mdot", "r_out_au", "t_irr_k", "incl_deg", "pa_deg", "a_max_mm", "dust_to_gas",
-               "dx_arcsec", "dy_arcsec")
+               "dx_arcsec", "dy_arcsec", "t_scale")
 
 
 # ---------------------------------------------------------------------------- parameters
@@ -123,11 +124,13 @@ DEFAULT_SPECS = {
     "dust_to_gas": ParamSpec("dust_to_gas", 1e-4, 1.0, "log-logit", "", "dust/gas"),
     "dx_arcsec": ParamSpec("dx_arcsec", -0.5, 0.5, "logit", "arcsec", "dx (E)"),
     "dy_arcsec": ParamSpec("dy_arcsec", -0.5, 0.5, "logit", "arcsec", "dy (N)"),
+    # the temperature nuisance: T(R) -> t_scale T(R) (docs/fit.md, "The temperature as a systematic")
+    "t_scale": ParamSpec("t_scale", 0.25, 4.0, "log-logit", "", "T scale"),
 }
 DEFAULT_SPREAD = {"log_mdot": 0.5, "r_out_au": 1.5, "t_irr_k": 10.0, "incl_deg": 15.0, "pa_deg": 30.0,
-                  "a_max_mm": 3.0, "dust_to_gas": 3.0, "dx_arcsec": 0.05, "dy_arcsec": 0.05}
+                  "a_max_mm": 3.0, "dust_to_gas": 3.0, "dx_arcsec": 0.05, "dy_arcsec": 0.05, "t_scale": 1.3}
 DEFAULT_INIT = {"log_mdot": -7.0, "r_out_au": 100.0, "t_irr_k": 0.0, "incl_deg": 0.0, "pa_deg": 0.0,
-                "a_max_mm": 2.0, "dust_to_gas": 0.01, "dx_arcsec": 0.0, "dy_arcsec": 0.0}
+                "a_max_mm": 2.0, "dust_to_gas": 0.01, "dx_arcsec": 0.0, "dy_arcsec": 0.0, "t_scale": 1.0}
 
 
 # ---------------------------------------------------------------------------------- data
@@ -251,9 +254,23 @@ def read_vis_data(path) -> VisData:
     return VisData(u, v, vis, sig, f)
 
 
-def read_image_data(path) -> ImageData:
-    """Read an observed image FITS written by ``sgdisc run`` / ``sgdisc observe`` (BUNIT Jy/beam,
-    BMAJ/BMIN/BPA, NOISERMS [Jy/beam], FREQ axis or RESTFRQ)."""
+def _is_cleaned(h) -> bool:
+    """A CLEANed interferometer image: sgdisc's OBSMODE = 'uv', or CASA's (ORIGIN 'CASA ...', or a
+    tclean/clean HISTORY line; CASA writes no OBSMODE)."""
+    if str(h.get("OBSMODE", "")).strip().lower() == "uv":
+        return True
+    if str(h.get("ORIGIN", "")).strip().upper().startswith("CASA"):
+        return True
+    hist = h.get("HISTORY", [])
+    hist = [hist] if isinstance(hist, str) else list(hist)
+    return any("clean" in str(x).lower() for x in hist)
+
+
+def read_image_data(path, rms_jy_beam: Optional[float] = None) -> ImageData:
+    """Read an observed image FITS written by ``sgdisc run`` / ``sgdisc observe`` or by CASA's
+    exportfits (BUNIT Jy/beam, BMAJ/BMIN/BPA, FREQ axis or RESTFRQ). The image RMS [Jy/beam] is
+    ``rms_jy_beam`` when given, else the NOISERMS keyword (CASA writes none: then rms_jy_beam is
+    required). ``mode`` is 'uv' for a CLEANed image (:func:`_is_cleaned`), else OBSMODE or 'beam'."""
     from .observe.beam import Beam
     from .observe.fits import read_image
 
@@ -263,8 +280,9 @@ def read_image_data(path) -> ImageData:
     for k in ("BMAJ", "BMIN"):
         if k not in h:
             raise ValueError(f"{path}: no {k} keyword (restoring beam)")
-    if "NOISERMS" not in h:
-        raise ValueError(f"{path}: no NOISERMS keyword (the thermal RMS [Jy/beam])")
+    if "NOISERMS" not in h and rms_jy_beam is None:
+        raise ValueError(f"{path}: no NOISERMS keyword (the image RMS [Jy/beam]); give it with --image-rms "
+                         "or [fit] image_rms_jy_beam")
     if data.shape[0] != data.shape[1]:
         raise ValueError(f"{path}: the image must be square, got {data.shape}")
     cd1, cd2 = float(h["CDELT1"]), float(h["CDELT2"])
@@ -282,11 +300,13 @@ def read_image_data(path) -> ImageData:
     else:
         raise ValueError(f"{path}: no frequency (FREQ axis or RESTFRQ)")
     beam = Beam(float(h["BMAJ"]) * 3600.0, float(h["BMIN"]) * 3600.0, float(h.get("BPA", 0.0)))
-    rms = float(h["NOISERMS"])
-    if not rms > 0:
-        raise ValueError(f"{path}: NOISERMS must be positive")
+    rms = float(h["NOISERMS"]) if rms_jy_beam is None else float(rms_jy_beam)
+    if not (np.isfinite(rms) and rms > 0):
+        raise ValueError(f"{path}: the image RMS must be positive, got {rms!r} "
+                         f"({'NOISERMS' if rms_jy_beam is None else 'image_rms_jy_beam'})")
+    mode = "uv" if _is_cleaned(h) else str(h.get("OBSMODE", "beam")).strip()
     return ImageData(image=np.ascontiguousarray(data), pixel_arcsec=float(f"{px:.12g}"), beam=beam, rms_jy_beam=rms,
-                     freq_ghz=f, mode=str(h.get("OBSMODE", "beam")).strip(), header=dict(h))
+                     freq_ghz=f, mode=mode, header=dict(h))
 
 
 # --------------------------------------------------------------------------------- model
@@ -382,7 +402,7 @@ class ThinDiscModel:
                                    distance_pc=self.distance_pc, incl_deg=p["incl_deg"], pa_deg=p["pa_deg"],
                                    dx_arcsec=p["dx_arcsec"] - l0, dy_arcsec=p["dy_arcsec"] - m0,
                                    a_max_cm=p["a_max_mm"] * 0.1, dust_to_gas=p["dust_to_gas"], t_irr=p["t_irr_k"],
-                                   star=self.star)
+                                   star=self.star, t_scale=p["t_scale"])
         return img[0]
 
     def primary_beam(self):
@@ -398,7 +418,11 @@ class ImageLoss:
     (module docstring). ``model_image(sky)`` = (sky x PB) * beam [Jy/beam] on the padded grid
     (as the observe stage's beam mode)."""
 
-    def __init__(self, data: ImageData, model: ThinDiscModel, band_cut: float = 1e-3):
+    def __init__(self, data: ImageData, model: ThinDiscModel, band_cut: float = 1e-3, noise_power=None):
+        """``noise_power``: None for the beam-correlated thermal noise (P_k = rms^2 |B~_k|^2 / mean |B~|^2),
+        or the image's own noise power spectrum (N, N), numpy FFT order, mean_k P = pixel variance
+        (:func:`image_noise_power_off_source`: a CLEANed image's residual sidelobes and deconvolution
+        errors as well as its thermal noise), used on the same measured band."""
         from .detect import _beam_ft_full
         from .observe.beam import _kernel_ft, padded_shape
 
@@ -410,7 +434,13 @@ class ImageLoss:
         self.band_cut = float(band_cut)
         self.data = jnp.asarray(data.image)
         b2 = _beam_ft_full((n, n), data.beam, data.pixel_arcsec) ** 2
-        P = data.rms_jy_beam**2 * b2 / b2.mean()
+        if noise_power is None:
+            P = data.rms_jy_beam**2 * b2 / b2.mean()
+        else:
+            P = np.asarray(noise_power, dtype=np.float64)
+            if P.shape != (n, n) or not np.all(np.isfinite(P)) or not np.all(P >= 0) or not P.max() > 0:
+                raise ValueError(f"noise_power: must be a finite non-negative (n, n) = ({n}, {n}) power spectrum")
+            P = np.maximum(P, 1e-6 * P.max())  # a periodogram's near-zero cells would get unbounded weight
         mask = b2 >= band_cut
         if n % 2 == 0:
             # the Nyquist row and column: f = -1/2 is its own partner, so a rotated elliptical beam's
@@ -495,14 +525,77 @@ class UVLoss:
         return jnp.concatenate([r.real, r.imag])
 
 
+def image_noise_power_off_source(data: ImageData, source_radius_arcsec: float, smooth: int = 5) -> np.ndarray:
+    """The observed image's own noise power spectrum: the masked periodogram of the image off the
+    source (outside a circle of ``source_radius_arcsec`` about the centre grown by one beam, inside
+    the primary beam above 0.2: :func:`sgdisc.observe.noise_image.off_source_region`), its edges
+    tapered over a beam, smoothed over ``smooth`` x ``smooth`` uv cells; mean = the off-source
+    pixel variance. For a CLEANed image this is the noise the image carries
+    (thermal noise plus deconvolution errors), not the thermal RMS of the visibility weights."""
+    from scipy import ndimage
+
+    from .observe.noise_image import off_source_region
+
+    n = data.npix
+    if not (np.isfinite(source_radius_arcsec) and source_radius_arcsec > 0):
+        raise ValueError(f"source_radius_arcsec must be positive, got {source_radius_arcsec!r}")
+    yy, xx = (np.mgrid[0:n, 0:n] - n // 2) * data.pixel_arcsec
+    src = np.hypot(xx, yy) <= source_radius_arcsec
+    region = off_source_region((n, n), src, data.beam, data.pixel_arcsec, data.freq_ghz)
+    if region.sum() < 25 * max(1.0, (data.beam.bmaj / data.pixel_arcsec) ** 2):
+        raise ValueError(f"image noise: fewer than 25 beams off the source (source radius {source_radius_arcsec:.3g}\" "
+                         f"in a {n * data.pixel_arcsec:.3g}\" field); image a larger field or use the thermal noise")
+    # A sharp mask leaks the strong large-scale power of a CLEANed image's errors into the band's
+    # outer cells (4-5 decades lower). So: prewhiten with the high-pass H = 1 - exp(-q^2 / 2 q0^2)
+    # (q0 = the beam's Fourier width), measure the periodogram of the prewhitened map over the
+    # region (eroded by the filter's reach, edges tapered over a beam, normalised by mean(w^2))
+    # and divide by |H|^2; where |H|^2 < 0.1 (the lowest q, far above any leakage) the plain
+    # tapered periodogram is used.
+    b = max(1, int(round(data.beam.bmaj / data.pixel_arcsec)))
+    img = np.asarray(data.image, float)
+    f = np.fft.fftfreq(n)
+    q2 = f[:, None] ** 2 + f[None, :] ** 2
+    sig_px = b / 2.3548
+    q0 = 1.0 / (2 * np.pi * sig_px)
+    H = 1.0 - np.exp(-q2 / (2 * q0**2))
+    y = np.real(np.fft.ifft2(np.fft.fft2(img) * H))
+    reach = ndimage.binary_erosion(region, iterations=2 * b) if region.sum() > 0 else region
+    if reach.sum() < 0.25 * region.sum():
+        reach = region
+
+    def taper(reg):
+        w = ndimage.uniform_filter(reg.astype(float), size=b, mode="constant") * reg
+        return ndimage.uniform_filter(w, size=b, mode="constant")
+
+    def periodogram(x, w):
+        x = (x - np.sum(w * x) / np.sum(w)) * w
+        return np.abs(np.fft.fft2(x)) ** 2 / x.size / np.mean(w**2)
+
+    p_plain = periodogram(img, taper(region))
+    p_white = periodogram(y, taper(reach))
+    h2 = H**2
+    p = np.where(h2 >= 0.1, p_white / np.maximum(h2, 0.1), p_plain)
+    if smooth <= 1:
+        return p
+    # smooth P / |B~|^2 (a restored image's errors are all shaped by the restoring beam, so the
+    # ratio is flat), not P itself: box-averaging the steeply falling P over 5 x 5 cells would
+    # overestimate it at the band's edge by ~60 %
+    from .detect import _beam_ft_full
+
+    b2 = np.maximum(_beam_ft_full((n, n), data.beam, data.pixel_arcsec) ** 2, 1e-8)
+    return b2 * ndimage.uniform_filter(p / b2, size=smooth, mode="wrap")
+
+
 # ---------------------------------------------------------------------------- the problem
 class FitProblem:
     """Model + data + which parameters are free. ``init``: physical starting values (and the values
     of the fixed parameters), defaulting to DEFAULT_INIT; ``specs``: overrides of DEFAULT_SPECS
-    (bounds, maps); ``loss``: "image" or "uv" (default from the data type)."""
+    (bounds, maps); ``loss``: "image" or "uv" (default from the data type); ``noise_power``: the
+    image loss's noise model (None: beam-correlated thermal; see :class:`ImageLoss`)."""
 
     def __init__(self, model: ThinDiscModel, data, free=("log_mdot", "r_out_au", "incl_deg", "pa_deg"),
-                 init: Optional[dict] = None, specs: Optional[dict] = None, band_cut: float = 1e-3):
+                 init: Optional[dict] = None, specs: Optional[dict] = None, band_cut: float = 1e-3,
+                 noise_power=None):
         bad = [n for n in free if n not in PARAM_NAMES]
         if bad:
             raise ValueError(f"free: unknown parameter(s) {bad}; choose from {list(PARAM_NAMES)}")
@@ -523,7 +616,7 @@ class FitProblem:
         self.model = model
         self.data = data
         if isinstance(data, ImageData):
-            self.loss = ImageLoss(data, model, band_cut)
+            self.loss = ImageLoss(data, model, band_cut, noise_power=noise_power)
             self.kind = "image"
         elif isinstance(data, VisData):
             self.loss = UVLoss(data, model)

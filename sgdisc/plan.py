@@ -52,7 +52,7 @@ B_PER_REALISATION_PIXEL = 8 * 1.5
 # uv mode (or auto): per realisation and pixel of the 2 npix image grid; the default scene (auto -> uv,
 # 1152^2, 300 realisations): +1.3 GB above the other stages, ~3.2 B
 B_PER_REALISATION_PIXEL_UV = 4.0
-S_PER_PACKET = 1.5e-4  # mcrt: 1e6 packets ~ 2.5 min on 2 cores (pipeline.MC_MAX_PACKETS note; 6 s on RADMC's disc)
+S_PER_PACKET = 1.5e-4  # mcrt: 1e6 packets ~ 2.5 min on 2 cores (fidelity.MC_MAX_PACKETS note; 6 s on RADMC's disc)
 S_PER_SUBPIXEL_FREQ = 5e-8
 S_PER_RAY_FREQ = 2e-6  # 3D ray trace: per ray and frequency (~100-300 cells crossed)
 S_PER_VIS = 2e-6  # coverage, weights, degridding
@@ -196,11 +196,11 @@ def _planning_beam(cfg, f):
     at SNAPSHOTS integrations along the same track (the full track's count for n_vis)."""
     import numpy as np
 
-    from . import pipeline
+    from .config import scene_for
     from .observe import coverage
     from .observe.simulate import _weights, predict_beam
 
-    sc = pipeline._scene(cfg, f)
+    sc = scene_for(cfg, f)
     n_int = max(1, int(math.ceil(sc.time_s / sc.integration_s)))
     from .observe.arrays import load_config
 
@@ -224,13 +224,13 @@ def plan_run(cfg: dict, limits: Limits | None = None, *, check: bool = True, wri
 
     It solves the 1D disc (256 radii: the disc's edge and thickness decide the fidelity choices;
     a disc without a solution is refused here, as run refuses it) and makes
-    ``pipeline.choose_fidelity``'s choices with the planning beams, then counts with
+    ``fidelity.choose_fidelity``'s choices with the planning beams, then counts with
     ``grid.choose_grid``'s rules; nothing 2D or 3D is allocated."""
     import numpy as np
 
     from . import constants as const
-    from . import pipeline
     from .disc import solution_report, solve_disc
+    from .fidelity import MC_MAX_PACKETS, choose_fidelity
     from .grid import choose_grid
 
     limits = limits or default_limits()
@@ -256,7 +256,7 @@ def plan_run(cfg: dict, limits: Limits | None = None, *, check: bool = True, wri
     nv = max(n_vis.values())
     stages.append(StagePlan("scene", {"visibilities_per_frequency": nv}, nv * B_PER_VIS, nf * (0.5 + nv * S_PER_VIS),
                             "scene.time_s", f"{nv:.3g} visibilities x {nf} frequencies"))
-    fid = pipeline.choose_fidelity(cfg, beams, qmax, r_edge, profile=prof)
+    fid = choose_fidelity(cfg, beams, qmax, r_edge, profile=prof)
     t_model = fid["temperature"]["value"]
     mc = t_model != "semi-analytic"
     thin = fid["imaging"]["value"] == "thin"
@@ -276,22 +276,35 @@ def plan_run(cfg: dict, limits: Limits | None = None, *, check: bool = True, wri
                             f"{c:.3g} cells x {n_sizes} dust sizes" if c else "no 3D grid (thin-disc images)"))
     # 4. temperatures: Monte Carlo packets (auto may rescale them up to MC_MAX_PACKETS)
     n_ph = int(fid["n_photons"]["value"]) if mc else 0
-    rescale = mc and cfg["fidelity"] == "auto" and n_ph < pipeline.MC_MAX_PACKETS
-    n_run = n_ph + (pipeline.MC_MAX_PACKETS if rescale else 0)  # the first try plus, at worst, the rescaled rerun
-    streams = 2 if (os.cpu_count() or 1) >= 2 else 1  # pipeline._mc_config on a CPU
+    rescale = mc and cfg["fidelity"] == "auto" and n_ph < MC_MAX_PACKETS
+    n_run = n_ph + (MC_MAX_PACKETS if rescale else 0)  # the first try plus, at worst, the rescaled rerun
+    streams = 2 if (os.cpu_count() or 1) >= 2 else 1  # fidelity.mc_config on a CPU
     b_mc = c * n_sizes * B_PER_CELL_SIZE_MC * streams if mc else c * n_sizes * 8 * 2
     stages.append(StagePlan("temperature", {"packets": n_run, "model": t_model}, b_mc,
                             0.5 + n_run * S_PER_PACKET + c * 1e-6, "rt.n_photons",
                             t_model + (f", {n_run:.3g} packets on {c:.3g} cells x {n_sizes} sizes" if mc else "")))
+    stages += _plan_images_and_observe(cfg, fid, beams, nv, r_edge, mc)
+    plan = Plan(tuple(stages), limits, tuple(notes))
+    return check_plan(plan) if check else plan
+
+
+def _plan_images_and_observe(cfg, fid, beams, nv, r_edge, mc) -> list:
+    """The images, observe and (blind search) detect stages of ``plan_run``; nv: visibilities per frequency."""
+    from .fidelity import THIN_N_SUB, fft_even
+
+    s = cfg["scene"]
+    nf = len(s["freq_ghz"])
+    thin = fid["imaging"]["value"] == "thin"
+    stages = []
     # 5. images: one camera for all frequencies
     pix = float(fid["image"]["value"]["pixel_arcsec"])
     npix = int(fid["image"]["value"]["npix"])
     incl = float(s["inclination_deg"]) > 0
     if thin:
-        sub = (npix * pipeline.THIN_N_SUB) ** 2
+        sub = (npix * THIN_N_SUB) ** 2
         b_img = sub * (B_PER_SUBPIXEL + B_PER_SUBPIXEL_FREQ * nf)
         t_img = 1.0 + sub * nf * S_PER_SUBPIXEL_FREQ
-        what = f"npix {npix}^2 x {pipeline.THIN_N_SUB}^2 sub-samples x {nf} frequencies (thin disc)"
+        what = f"npix {npix}^2 x {THIN_N_SUB}^2 sub-samples x {nf} frequencies (thin disc)"
     else:
         rays = npix * npix * 4.0
         b_img = rays * 8 * (6 + 2 * nf) * (2 if incl else 1) + (4 * rays * nf * 8 if mc else 0)
@@ -302,7 +315,7 @@ def plan_run(cfg: dict, limits: Limits | None = None, *, check: bool = True, wri
     # 6./7. observations and detection, one frequency at a time
     mode = fid["mode"]["value"]
     bmaj = max(b.bmaj for b in beams.values())
-    big = pipeline._fft_even(npix + 2 * 8 * bmaj / 2.3548 / pix)
+    big = fft_even(npix + 2 * 8 * bmaj / 2.3548 / pix)
     b_beam = big * big * B_PER_FFT_PIXEL * 2  # noisy and noiseless observations
     n_comp = int(s.get("clean_niter", 2000))
     if mode == "beam":
@@ -326,8 +339,7 @@ def plan_run(cfg: dict, limits: Limits | None = None, *, check: bool = True, wri
         stages.append(StagePlan("detect", {"realisations": n_rl, "pixels": px}, n_rl * px * b_rl,
                                 nf * (1.0 + n_rl * px * 5e-8), key if px > 4096**2 else "detect.n_null",
                                 f"blind search: {n_rl} realisations x {px:.3g} pixels"))
-    plan = Plan(tuple(stages), limits, tuple(notes))
-    return check_plan(plan) if check else plan
+    return stages
 
 
 # ------------------------------------------------------------------------- other commands

@@ -69,6 +69,8 @@ FORMAT = "sgdisc-scan"
 FORMAT_VERSION = 1
 BACKENDS = ("serial", "local", "dask")
 ENTRY_POINT_GROUP = "sgdisc.quantity_sets"
+# built-in sets whose modules import this one (so it cannot import them): imported when first asked for
+BUILTIN_SET_MODULES = {"detect": "sgdisc.detect_scan"}
 
 # --- status codes common to every quantity set (a set's own codes are >= 0; 0 = ok) ---
 STATUS_NOT_COMPUTED = -1  # fill value: the point has not been computed yet (done is False)
@@ -279,10 +281,13 @@ def _load_entry_points() -> None:
 
 def get_quantity_set(name: str, plugins: Sequence[str] = ()) -> QuantitySet:
     """Look ``name`` up: registered sets, then the modules in ``plugins`` (imported), then the
-    ``sgdisc.quantity_sets`` entry points."""
+    built-in sets of other modules (``BUILTIN_SET_MODULES``), then the ``sgdisc.quantity_sets``
+    entry points."""
     if name not in _SETS:
         for mod in plugins:
             _import_plugin(mod)
+    if name not in _SETS and name in BUILTIN_SET_MODULES:  # a built-in set defined above this module
+        importlib.import_module(BUILTIN_SET_MODULES[name])
     if name not in _SETS:
         _load_entry_points()
     if name not in _SETS:

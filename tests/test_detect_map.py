@@ -9,7 +9,7 @@ import pytest
 import sgdisc
 from sgdisc import constants as const
 from sgdisc import detect_map as dm
-from sgdisc import pipeline, rt, structure
+from sgdisc import detect_scan, pipeline, rt, structure
 from sgdisc.disc import STATUS_IRRADIATED, fragments, solve_disc_cgs
 from sgdisc.rt import thin
 
@@ -145,11 +145,11 @@ seed = 5
 
 def test_batched_path_only_where_the_scene_allows():
     pts = {"mdot_msun_yr": np.array([1e-7, 1e-7]), "trapping": np.array([False, True])}
-    base = dict(pipeline.DETECT_OPTIONS)
-    assert pipeline._detect_batched_ok(pts, base).tolist() == [True, False]
+    base = dict(detect_scan.DETECT_OPTIONS)
+    assert detect_scan._detect_batched_ok(pts, base).tolist() == [True, False]
     for k, v in (("fidelity", "run"), ("fidelity", "max"), ("temperature", "mcrt-2d"), ("mode", "uv"),
                  ("inclination_deg", 60.0)):
-        assert not pipeline._detect_batched_ok(pts, {**base, k: v}).any(), k
+        assert not detect_scan._detect_batched_ok(pts, {**base, k: v}).any(), k
 
 
 def test_example_map_config_is_valid():

@@ -127,6 +127,35 @@ def test_image_loss_of_beam_noise_is_chi2_with_the_band_size():
     assert c2.var() == pytest.approx(2 * N, rel=0.15)
 
 
+def test_image_loss_with_the_image_own_noise_power_is_chi2_for_non_beam_noise():
+    """A CLEANed image's errors are not beam-shaped: thermal beam noise plus twice as strong
+    errors on three times the beam's scale (the deconvolution errors of an extended disc). With
+    the thermal beam model at the same pixel RMS, chi^2/n_data is far from 1; with the power
+    spectrum measured off the source of one realisation (fit.image_noise_power_off_source), other
+    realisations give mean chi^2 = n_data within 10 % (the periodogram's 5 x 5-cell smoothing and
+    the mask's leakage bias it by a few %)."""
+    n, pix = 96, 0.02
+    beam = Beam(0.1, 0.08, 20.0)
+    wide = Beam(0.3, 0.24, 20.0)
+    keys = jax.random.split(jax.random.PRNGKey(7), 82)
+    noise = np.asarray(jax.vmap(lambda k: correlated_noise(k, (n, n), beam, pix, 1e-4))(keys[:41]))
+    noise = noise + np.asarray(jax.vmap(lambda k: correlated_noise(k, (n, n), wide, pix, 2e-4))(keys[41:]))
+    rms = float(noise.std())
+    d0 = fit.ImageData(noise[0], pix, beam, rms, 345.0)
+    P = fit.image_noise_power_off_source(d0, source_radius_arcsec=0.3)
+    mdl = fit.ThinDiscModel(grid=thin.PixelGrid(npix=n, pixel_arcsec=pix), freq_ghz=345.0)
+    thermal = fit.ImageLoss(d0, mdl, 1e-3)
+    own = fit.ImageLoss(d0, mdl, 1e-3, noise_power=P)
+    c_th = np.array([float(jnp.sum(thermal.weights * jnp.abs(jnp.fft.rfft2(x)) ** 2)) for x in noise[1:]])
+    c_own = np.array([float(jnp.sum(own.weights * jnp.abs(jnp.fft.rfft2(x)) ** 2)) for x in noise[1:]])
+    assert abs(c_th.mean() / thermal.n_data - 1) > 0.3
+    assert c_own.mean() / own.n_data == pytest.approx(1.0, abs=0.10)
+    with pytest.raises(ValueError, match="noise_power"):
+        fit.ImageLoss(d0, mdl, 1e-3, noise_power=np.zeros((n, n)))
+    with pytest.raises(ValueError, match="beams off the source"):
+        fit.image_noise_power_off_source(d0, source_radius_arcsec=1.2)
+
+
 def test_uv_loss_is_the_direct_sum():
     """chi^2 = sum |V - V_model|^2 / sigma^2 with V_model from the exact DFT (and the sub-sampling
     transfer function D(u) D(v)) agrees with the NUFFT loss to 1e-8."""
@@ -205,12 +234,13 @@ def test_recovery_from_3d_ray_traced_uv_observation(uv_problem):
 
 def test_loss_gradient_matches_central_differences_for_every_parameter(uv_problem):
     """d chi^2/dz from jax.value_and_grad (through the NUFFT, the thin-disc image, the smooth edge
-    and the disc solver's implicit gradients) against central differences in float64, for all nine
-    parameters at a point away from the optimum."""
+    and the disc solver's implicit gradients) against central differences in float64, for all ten
+    parameters (the nine physical ones and the temperature nuisance t_scale) at a point away from
+    the optimum."""
     prob0, truth, _, _ = uv_problem
     free = fit.PARAM_NAMES
     init = {"log_mdot": -7.1, "r_out_au": 38.0, "t_irr_k": 8.0, "incl_deg": 28.0, "pa_deg": 57.0, "a_max_mm": 1.5,
-            "dust_to_gas": 0.012, "dx_arcsec": 0.01, "dy_arcsec": -0.02}
+            "dust_to_gas": 0.012, "dx_arcsec": 0.01, "dy_arcsec": -0.02}  # t_scale at its default 1
     prob = fit.FitProblem(prob0.model, prob0.data, free=free, init=init, specs={"r_out_au": {"hi": 60.0}})
     z = jnp.asarray(prob.z_init)
     val, g = prob._vg(z, float(M_ARMS))
@@ -277,9 +307,6 @@ def test_cli_fits_a_beam_mode_image_and_writes_everything(tmp_path, monkeypatch,
 
     from sgdisc import cli
     from sgdisc.observe import write_observation
-
-    if "sgdisc.fit_cli" not in cli._SUBCOMMAND_MODULES:
-        monkeypatch.setattr(cli, "_SUBCOMMAND_MODULES", cli._SUBCOMMAND_MODULES + ("sgdisc.fit_cli",))
 
     truth = {"log_mdot": -7.0, "r_out_au": 30.0, "incl_deg": 35.0, "pa_deg": 60.0}
     n, pix = 48, 0.02

@@ -1,52 +1,30 @@
-"""The ``sgdisc`` command line. Each stage registers its sub-commands here."""
+"""The ``sgdisc`` command line: one module per command in this package (``disc`` and ``max-mdot``,
+``observe``, ``scan``, ``run``, ``fit``), sharing ``sgdisc.cli.common``: argument helpers and the
+error convention (one line on stderr naming the key, exit 2). Each module provides
+``add_parser(subparsers)``; each sub-parser sets ``func(args) -> int``. The old module names
+(``sgdisc.disc_cli``, ``sgdisc.observe.cli``, ``sgdisc.scan_cli``, ``sgdisc.run_cli``,
+``sgdisc.fit_cli``) are deprecated aliases of these modules."""
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import os
-import re
 import sys
 
+from .common import JSON_FLAG as _JSON_FLAG
+from .common import Parser as _Parser
+from .common import error_key as _error_key
+from .common import join_negative_numbers as _join_negative_numbers
+from .common import report as _report
+
 # Modules that provide ``add_parser(subparsers)``; each sub-parser sets ``func(args) -> int``.
-_SUBCOMMAND_MODULES = (
-    "sgdisc.disc_cli",
-    "sgdisc.observe.cli",
-    "sgdisc.scan_cli",
-    "sgdisc.run_cli", "sgdisc.fit_cli")
+_SUBCOMMAND_MODULES = ("sgdisc.cli.disc", "sgdisc.cli.observe", "sgdisc.cli.scan", "sgdisc.cli.run", "sgdisc.cli.fit")
 
 
 # command -> its module, so that ``sgdisc disc`` imports neither the observe stage nor astropy.wcs
-_COMMAND_MODULE = {"disc": "sgdisc.disc_cli", "max-mdot": "sgdisc.disc_cli", "observe": "sgdisc.observe.cli",
-                   "scan": "sgdisc.scan_cli", "run": "sgdisc.run_cli", "fit": "sgdisc.fit_cli"}
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with the house error convention: one line on stderr (no usage block), exit 2, and
-    with --json a JSON object {"error", "key"} on stdout."""
-
-    def error(self, message):
-        m = re.match(r"argument ([^:]+):", message)
-        key = m.group(1).split("/")[-1] if m else None
-        _report(self.prog, message, key, _JSON_FLAG[0])
-        raise SystemExit(2)
-
-
-_JSON_FLAG = [False]  # set by main() from its argv (argparse errors come before the parsed args)
-
-
-def _error_key(message: str):
-    """The key a message names first: 'section.key: ...', '--flag: ...' or 'name: ...' (None if none)."""
-    m = re.match(r"\s*(--?[A-Za-z][\w-]*|[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*(?:\[\d+\])?)\s*:", message)
-    return m.group(1) if m else None
-
-
-def _report(prog: str, message: str, key, as_json: bool) -> None:
-    message = " ".join(str(message).split())  # one line
-    print(f"{prog}: error: {message}", file=sys.stderr)
-    if as_json:
-        print(json.dumps({"error": message, "key": key}))
+_COMMAND_MODULE = {"disc": "sgdisc.cli.disc", "max-mdot": "sgdisc.cli.disc", "observe": "sgdisc.cli.observe",
+                   "scan": "sgdisc.cli.scan", "run": "sgdisc.cli.run", "fit": "sgdisc.cli.fit"}
 
 
 def build_parser(only=None) -> argparse.ArgumentParser:
@@ -60,6 +38,7 @@ def build_parser(only=None) -> argparse.ArgumentParser:
     parser.add_argument("--no-compile-cache", action="store_true",
                         help="do not use the persistent XLA compilation cache (also: SGDISC_NO_COMPILE_CACHE=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    added = set()
     for name in (_SUBCOMMAND_MODULES if only is None else (only,)):
         try:
             mod = importlib.import_module(name)
@@ -67,29 +46,11 @@ def build_parser(only=None) -> argparse.ArgumentParser:
             if exc.name == name or (exc.name and name.startswith(exc.name)):
                 continue  # stage not installed yet
             raise
+        if id(mod) in added:  # an old module name, an alias of one already added
+            continue
+        added.add(id(mod))
         mod.add_parser(sub)
     return parser
-
-
-def _join_negative_numbers(argv: list[str]) -> list[str]:
-    """argparse reads '--mdot -1e-7' as a missing value; pass it on as '--mdot=-1e-7' so that the
-    value is rejected with a message naming the parameter instead."""
-    out: list[str] = []
-    i = 0
-    while i < len(argv):
-        tok = argv[i]
-        if tok.startswith("--") and "=" not in tok and i + 1 < len(argv) and argv[i + 1].startswith("-"):
-            try:
-                float(argv[i + 1])
-            except ValueError:
-                pass
-            else:
-                out.append(f"{tok}={argv[i + 1]}")
-                i += 2
-                continue
-        out.append(tok)
-        i += 1
-    return out
 
 
 def main(argv=None) -> int:
@@ -106,13 +67,13 @@ def main(argv=None) -> int:
     except SystemExit as exc:  # --help (0) or a usage error (2, reported in one line by _Parser.error)
         return exc.code if isinstance(exc.code, int) else 2
     # compile once, run many: XLA executables persist between calls (sgdisc.disc_cli)
-    from .disc_cli import compilation_cache_dir, enable_compilation_cache
+    from .common import compilation_cache_dir, enable_compilation_cache
 
     if args.no_compile_cache:
         os.environ["SGDISC_NO_COMPILE_CACHE"] = "1"  # also for the stages' own enable calls
     cache = enable_compilation_cache()
     if args.version:
-        from . import __version__
+        from .. import __version__
 
         print(f"sgdisc {__version__}")
         print(f"compilation cache: {cache or 'off'}"
@@ -140,7 +101,3 @@ def main(argv=None) -> int:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
     return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
