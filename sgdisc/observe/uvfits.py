@@ -161,13 +161,18 @@ def from_observation(obs, date: str = "2000-01-01T00:00:00", object_name: str = 
         raise ValueError(f"obs: visibilities shaped {vis.shape} do not match the scene's coverage {cov.u.shape}")
     i, j = np.triu_indices(cfg.n_antennas, k=1)
     n_t = ha.size
-    jd = _hour_angles_to_jd(ha, obs.ra_deg, ALMA_LONGITUDE_DEG, sc.latitude_deg, ALMA_HEIGHT_M, date)
+    # the phase centre: pixel N//2 of an observe_uv image (half a model pixel West and North of the
+    # source, obs.ra_deg/dec_deg, for an even-size model), as OBSRA/OBSDEC of its FITS image
+    from .fits import phase_centre
+
+    ra0, dec0 = phase_centre(obs) if "source_pixel" in obs.extras else (float(obs.ra_deg), float(sc.dec_deg))
+    jd = _hour_angles_to_jd(ha, ra0, ALMA_LONGITUDE_DEG, sc.latitude_deg, ALMA_HEIGHT_M, date)
     sig = np.asarray(cov.sigma_vis) / np.sqrt(2.0 * sc.n_channels)
     return UVTable(
         u=cov.u.ravel(), v=cov.v.ravel(), w=(w_m / lam).ravel(), vis=vis.ravel(), sigma=sig.ravel(),
         ant1=np.tile(i, n_t), ant2=np.tile(j, n_t), time_jd=np.repeat(jd, i.size),
         freq_ghz=float(sc.freq_ghz), bandwidth_ghz=float(sc.bandwidth_ghz) / sc.n_channels,
-        ra_deg=float(obs.ra_deg), dec_deg=float(sc.dec_deg), antenna_enu_m=cfg.enu_m,
+        ra_deg=ra0, dec_deg=dec0, antenna_enu_m=cfg.enu_m,
         antenna_names=tuple(cfg.pads), antenna_diameter_m=cfg.diameter_m,
         integration_s=float(sc.integration_s), latitude_deg=float(sc.latitude_deg), object_name=object_name)
 
