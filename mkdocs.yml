@@ -23,4 +23,5 @@ nav:
       - A disc and its spirals: tutorials/01_disc_and_spirals.ipynb
       - An ALMA image and its detectability: tutorials/02_alma_image_and_detectability.ipynb
       - A fit: tutorials/03_a_fit.ipynb
+      - "frank on sgdisc's visibilities": tutorials/04_frank_residuals.ipynb
   - "Worked example: MWC 758": observed_systems.md

@@ -8,9 +8,18 @@
 same scene in one call (sgdisc.pipeline.run).
 03_a_fit.ipynb: a gradient-based fit (sgdisc.fit) of the thin-disc model to a beam-mode observation of
 a 3D ray-traced disc: recovered parameters against the truth, Laplace errors, chi^2, residuals.
+04_frank_residuals.ipynb: frank (Jennings et al. 2020) on the UVFITS visibilities of a `sgdisc run`
+uv-mode observation: the axisymmetric profile against the truth and sgdisc.blind's fit, and the
+residual visibilities imaged (the spirals).
+
+    python3 experiments/make_tutorials.py --figures
+
+also executes 04_frank_residuals.ipynb and writes its figures, figures/tutorial_frank_profile.png and
+figures/tutorial_frank_residual.png (docs/figures is a link to figures/).
 """
 
 import os
+import sys
 
 import nbformat as nbf
 
@@ -493,17 +502,358 @@ display(Image(filename=corner))"""),
     return nb
 
 
+def frank_residuals():
+    nb = nbf.v4.new_notebook()
+    md, code = nbf.v4.new_markdown_cell, nbf.v4.new_code_cell
+    nb.cells = [
+        md("""# frank on sgdisc's visibilities: the axisymmetric disc removed, the spirals left
+
+How an observer looks for spirals in ALMA continuum visibilities: fit the *axisymmetric* part of
+the disc in the uv plane with **frank** (Jennings et al. 2020, MNRAS 495, 3209; a Gaussian-process
+fit of the brightness profile I(r) as a Fourier–Bessel series to the deprojected visibilities),
+subtract frank's model from the visibilities, and image what is left. Whatever is not
+axisymmetric — here the spiral arms of a self-gravitating disc — stays in the residual map.
+
+The steps: `sgdisc run` a small scene in uv mode (it writes `vis_220GHz.uvfits`) → read the
+UVFITS → the disc centre and geometry → the frank fit (Rmax, N, α, w_smooth) → the profile and its
+uncertainty against the true azimuthally averaged sky, and against sgdisc's own frank-style fit
+(`sgdisc.blind`) → the residual visibilities imaged and CLEANed, ±3σ contours, σ measured
+off-source → are the spirals there?
+
+**Shrunk to run in under a minute** (the test suite executes it; about 40 s on a loaded 2-core machine): the compact disc of the
+*ALMA image* tutorial (R_out = 50 au, Ṁ = 2.8 × 10⁻⁷ M☉/yr, m = 6 arms) at 50 pc, face-on,
+220 GHz, C40-5 for 5 min (23 400 visibilities), no blind search."""),
+        code("""import os, sys, json, shutil, subprocess, tempfile, time
+import logging, warnings
+import numpy as np
+import matplotlib.pyplot as plt
+from scipy.special import jn_zeros
+from frank.geometry import FitGeometryGaussian
+from frank.radial_fitters import FrankFitter
+from sgdisc import blind
+from sgdisc.observe import uvfits, read_sky_model, uv as ouv, noise_image, fit_psf, restore
+from sgdisc.observe.clean import clean, circular_mask
+
+logging.getLogger().setLevel(logging.WARNING)          # frank logs each fit at INFO level
+warnings.filterwarnings("ignore", module="frank")     # scipy's SparseEfficiencyWarning inside frank's filter
+ARCSEC = np.pi / 180 / 3600                           # radians per arcsec"""),
+        md("""## 1. The observation: `sgdisc run` in uv mode
+
+A configuration file as a user would write it; `sgdisc run` writes the sky model
+(`sky_220GHz.fits`, Jy/pixel: the truth we compare with), the CLEANed image, and the visibilities
+as `vis_220GHz.npz` and `vis_220GHz.uvfits` (random-groups UVFITS, the format CASA's
+`importuvfits`, pyuvdata, AIPS and Difmap read)."""),
+        code("""toml = \"\"\"
+seed = 1
+[disc]
+mdot_msun_yr = 2.8e-7
+r_out_au = 50.0
+[spiral]
+m = 6
+[scene]
+freq_ghz = [220.0]
+distance_pc = 50.0
+array = "C40-5"
+time_s = 300.0
+mode = "uv"
+[detect]
+blind = false
+\"\"\"
+work = tempfile.mkdtemp(prefix="sgdisc_frank_")
+with open(os.path.join(work, "scene.toml"), "w") as f:
+    f.write(toml)
+run_dir = os.path.join(work, "run")
+t0 = time.perf_counter()
+# the same as typing `sgdisc run scene.toml --out run --no-previews` in a shell
+sgdisc_cli = [shutil.which("sgdisc")] if shutil.which("sgdisc") else [sys.executable, "-m", "sgdisc.cli"]
+p = subprocess.run(sgdisc_cli + ["run", os.path.join(work, "scene.toml"), "--out", run_dir, "--no-previews"],
+                   capture_output=True, text=True)
+print(p.stdout[-600:], p.stderr[-2000:])
+assert p.returncode == 0
+print(f"sgdisc run: {time.perf_counter() - t0:.0f} s wall; files:", sorted(os.listdir(run_dir)))
+summary = json.load(open(os.path.join(run_dir, "summary.json")))
+o = summary["observations"]["220GHz"]
+print(f"beam {o['beam_arcsec'][0]:.3f}\\" x {o['beam_arcsec'][1]:.3f}\\", thermal RMS {o['rms_jy_beam'] * 1e6:.0f} uJy/beam "
+      f"(Briggs 0.5), peak S/N {o['peak_snr']:.0f}, sky-model flux {o['flux_model_jy']:.3f} Jy")"""),
+        md("""## 2. Read the UVFITS
+
+`sgdisc.observe.uvfits.read_uvfits` returns u, v [wavelengths] in sgdisc's convention
+(V = Σ I e^{−2πi(ul+vm)}, the one frank uses too), Stokes-I visibilities and their σ per real
+or imaginary part, so frank's weights are w = 1/σ². (Any reader would do: pyuvdata gives the same
+numbers, see docs/observe.md.) The sky model is read only to compare with the truth."""),
+        code("""vt = uvfits.read_uvfits(os.path.join(run_dir, "vis_220GHz.uvfits"))
+u, v, V, w = vt.u, vt.v, vt.vis, vt.weights
+q = np.hypot(u, v)
+print(f"{vt.n_vis} visibilities at {vt.freq_ghz:g} GHz, baselines {q.min() / 1e3:.0f}-{q.max() / 1e3:.0f} klambda, "
+      f"sigma per visibility {np.median(vt.sigma) * 1e3:.1f} mJy")
+sky = read_sky_model(os.path.join(run_dir, "sky_220GHz.fits"))
+n, pix = sky.image.shape[0], sky.pixel_arcsec
+# the observed sky is the model times the primary beam (the disc's edge at 1" is 0.4 % down at 220 GHz)
+sky_pb = sky.image * ouv.primary_beam(sky.image.shape, pix, vt.freq_ghz)
+print(f"sky model: {n}^2 pixels of {pix * 1e3:.1f} mas, flux {sky.image.sum():.4f} Jy ({sky_pb.sum():.4f} Jy "
+      "after the primary beam)")"""),
+        md("""## 3. Geometry: centre, inclination, position angle
+
+frank deprojects the visibilities, q' = √(u'² + (v' cos i)²) in the frame of the major axis, after
+moving the disc centre to the phase centre. The disc is face-on (the scene's `inclination_deg = 0`,
+which an observer would take from an earlier fit or the literature), so only the centre is fitted:
+`FitGeometryGaussian(inc_pa=(0, 0))` fits a 2D Gaussian to the visibilities, whose phase gives
+the centre to a small fraction of the beam for any point-symmetric source. sgdisc's sky images have
+the disc centre on a pixel corner, half a pixel from the phase centre in both axes, so the fit
+should find |ΔRA| = |ΔDec| = pixel/2."""),
+        code("""geom = FitGeometryGaussian(inc_pa=(0.0, 0.0))
+geom.fit(u, v, V, w)
+print(f"fitted centre: dRA = {geom.dRA * 1e3:+.2f} mas, dDec = {geom.dDec * 1e3:+.2f} mas "
+      f"(half a pixel: {pix / 2 * 1e3:.2f} mas); inc = {geom.inc:g} deg, PA = {geom.PA:g} deg (fixed)")
+assert abs(abs(geom.dRA) - pix / 2) < 0.05 * pix and abs(abs(geom.dDec) - pix / 2) < 0.05 * pix"""),
+        md("""## 4. The frank fit, and why these hyperparameters
+
+* **Rmax = 1.6″** (80 au): the profile is forced to zero at Rmax, so Rmax must lie beyond any
+  emission; frank's advice is ~1.5× the disc's outer radius (here 1.0″).
+* **N = 28** collocation points, r_k = Rmax j₀ₖ/j₀ₙ. The largest spatial frequency of the
+  series is Q_max = j₀ₙ/(2π Rmax); it must reach the longest baseline (frank warns otherwise).
+  N = 14 just reaches it (1.05 q_max); N = 28 goes to 2.25 q_max, samples the profile every ~0.06″
+  (a quarter of the beam) and lets the prior extrapolate the visibilities a little beyond the data.
+  N = 50 gives the same profile (to 0.03 %) several times slower; Rmax = 2″ with N = 35 (the same
+  Q_max) moves it by 0.8 % (median inside the disc; 2 % at the edge).
+* **α = 1.05, w_smooth = 10⁻⁴** (frank's defaults). α − 1 is the strength of the inverse-Gamma prior on
+  the power spectrum: close to 1, the data decide wherever they have S/N, and the prior only takes
+  over beyond the longest baseline, where the spectrum falls. w_smooth penalises a rough power
+  spectrum; 10⁻⁴ only damps noise-driven wiggles. At this S/N (peak ~4000) the fit hardly
+  depends on either: α = 1.3 moves the profile inside the disc by < 1 %, w_smooth = 10⁻² by 0.5 %
+  (median; 2 % at the outer edge).
+* Weights 1/σ² straight from the UVFITS (frank assumes them correct in absolute terms: its
+  uncertainties scale with them)."""),
+        code("""RMAX, N = 1.6, 28
+q_max_series = jn_zeros(0, N + 1)[-1] / (2 * np.pi * RMAX * ARCSEC)
+print(f"Q_max of the series = {q_max_series / 1e3:.0f} klambda = {q_max_series / q.max():.2f} x the longest baseline")
+t0 = time.perf_counter()
+ff = FrankFitter(Rmax=RMAX, N=N, geometry=geom, alpha=1.05, weights_smooth=1e-4, verbose=False)
+sol = ff.fit(u, v, V, w)
+I_err = np.sqrt(np.diag(sol.covariance))                       # Jy/sr, the posterior's 1 sigma
+flux_frank = float(np.real(sol.predict_deprojected(np.array([0.0]))[0]))   # V(q = 0): the total flux
+print(f"frank: {time.perf_counter() - t0:.1f} s; "
+      f"total flux {flux_frank:.4f} Jy against {sky_pb.sum():.4f} Jy in the sky model "
+      f"({100 * (flux_frank / sky_pb.sum() - 1):+.2f} %)")
+v_short = float(np.real(sol.predict_deprojected(np.array([q.min()]))[0]))
+print(f"at the shortest baseline ({q.min() / 1e3:.0f} klambda) V = {v_short:.4f} Jy = {v_short / flux_frank:.3f} V(0): "
+      "the 2\\" disc is barely resolved there, so V(0) is a short extrapolation")
+# 5 %: ALMA's band-6 absolute flux calibration; noise gives ~1e-4 here, so what could fail it is a wrong
+# weight, unit or sign (the centre), or missing short spacings (a disc larger than the recoverable scale)
+assert abs(flux_frank / sky_pb.sum() - 1) < 0.05"""),
+        md("""## 5. The profile against the truth
+
+The truth is the azimuthal average of the sky model (with the primary beam), in rings half a pixel
+wide about the disc centre. frank's I(r) can differ from it in two ways: noise (its error bars)
+and resolution — structure finer than the longest baseline (the unresolved central peak, the
+sharp outer edge) is not in the data. To separate the two, frank is also run, with the same
+settings, on the *noise-free visibilities of the axisymmetric truth* at the same uv points: that is
+"the truth as this observation can see it", and the real fit should match it within its error
+bars. The spiral arms add no m = 0 signal to first order, so they do not bias the profile.
+
+The same fit with `sgdisc.blind.make_axisymmetric_fit` (sgdisc's own frank-style operator, used
+by the blind spiral search: the same DHT, the critical-filter prior without the smoothness term,
+visibilities averaged in q bins) should agree with frank."""),
+        code("""yy, xx = np.mgrid[:n, :n]
+c0 = (n - 1) / 2                                           # disc centre: the central pixel corner
+# the azimuthal average on the pixel grid: the mean over the pixels at exactly the same radius (the 8
+# pixels related by the grid's symmetries; this removes every m that is not a multiple of 4: the arms' m = 6)
+key = (2 * (xx - c0)).astype(int) ** 2 + (2 * (yy - c0)).astype(int) ** 2
+radii, ring = np.unique(key, return_inverse=True)
+ring = ring.reshape(n, n)
+cnt = np.bincount(ring.ravel())
+r_true = np.sqrt(radii) / 2 * pix                          # arcsec
+ring_mean = np.bincount(ring.ravel(), sky_pb.ravel()) / cnt
+sky_axi = ring_mean[ring]                                  # Jy/pixel: the axisymmetric truth
+I_true = ring_mean / (pix * ARCSEC) ** 2                   # Jy/sr
+# its noise-free visibilities at the observed (u, v), and frank on them
+V_axi = np.asarray(ouv.visibilities_nufft(sky_axi, u, v, pix * ARCSEC))
+sol_nf = FrankFitter(Rmax=RMAX, N=N, geometry=geom, alpha=1.05, weights_smooth=1e-4, verbose=False).fit(u, v, V_axi, w)
+# sgdisc.blind's fit: centre_offset_pix = (dj, di) of the disc centre in model pixels (the inverse of frank's shift)
+bf = blind.make_axisymmetric_fit(u, v, vt.sigma, 0.0, 0.0, RMAX, vis_for_prior=V, n_terms=N,
+                                 centre_offset_pix=(-geom.dDec / pix, geom.dRA / pix), pixel_arcsec=pix)
+I_blind = np.asarray(bf.coefficients(V * bf.phase))
+assert np.allclose(bf.r_k_arcsec, sol.r, rtol=1e-12)      # the same collocation points
+print(f"{'r [arcsec]':>10} {'frank [Jy/sr]':>14} {'1 sigma':>9} {'truth':>10} {'frank/truth-1':>14} "
+      f"{'(frank-seen)/sigma':>19} {'blind/frank-1':>14}")
+checks = []
+for r0 in (0.3, 0.5, 0.7):
+    k = int(np.argmin(np.abs(sol.r - r0)))
+    t = np.interp(sol.r[k], r_true, I_true)
+    z = (sol.mean[k] - sol_nf.mean[k]) / I_err[k]
+    checks.append((sol.mean[k] / t - 1, z, I_blind[k] / sol.mean[k] - 1))
+    print(f"{sol.r[k]:>10.3f} {sol.mean[k]:>14.4e} {I_err[k]:>9.1e} {t:>10.4e} {checks[-1][0]:>+14.3f} {z:>+19.1f} "
+          f"{checks[-1][2]:>+14.3f}")
+inside = sol.r < 1.0
+k_max = int(np.argmax(np.abs(I_blind - sol.mean) * inside))
+print(f"blind vs frank inside the disc: max |difference| = {np.max(np.abs(I_blind - sol.mean)[inside]) / sol.mean.max():.3f} "
+      f"of the peak (at r = {sol.r[k_max]:.2f}\\"), median {np.median(np.abs(I_blind - sol.mean)[inside]) / sol.mean.max():.4f}")
+# Tolerances. Against the truth: 5 %, the resolution limit at these radii (frank on the noise-free truth is off by
+# 1-3 % there; the unresolved centre and the edge at 1" are off by more and are not checked). Against what the
+# observation can see (frank on the noise-free axisymmetric truth): 3 sigma of frank's own error bars (measured
+# <= 0.6 sigma), so that a biased fit fails (at this S/N frank's error bars depend little on the weights' scale,
+# which the noise check of section 6 tests instead). sgdisc.blind against frank: 3 % of the peak,
+# the spread the two priors leave where the data constrain least (tests/test_blind.py: 2 % on a ring).
+for rel, z, _ in checks:
+    assert abs(rel) < 0.05 and abs(z) < 3.0
+assert np.max(np.abs(I_blind - sol.mean)[inside]) < 0.03 * sol.mean.max()"""),
+        code("""fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+a = ax[0]
+a.plot(r_true, I_true / 1e10, "k-", lw=1, label="truth (azimuthal average of the sky model)")
+a.plot(sol.r, sol.mean / 1e10, "C0o-", ms=3, label=f"frank (Rmax = {RMAX}\\", N = {N})")
+a.plot(sol.r, sol_nf.mean / 1e10, "C2--", lw=1, label="frank on the noise-free axisymmetric truth")
+a.plot(bf.r_k_arcsec, I_blind / 1e10, "C3x", ms=5, label="sgdisc.blind fit")
+a.set(xlabel="r [arcsec]", ylabel="I [10¹⁰ Jy/sr]", xlim=(0, RMAX),
+      title=f"frank flux {flux_frank:.3f} Jy, sky model {sky_pb.sum():.3f} Jy")
+a.title.set_fontsize(9); a.legend(fontsize=7)
+a = ax[1]                                                  # the same, relative to the truth at frank's radii
+t_k = np.interp(sol.r, r_true, I_true)
+d = sol.r < 1.0
+a.fill_between(sol.r[d], -3 * I_err[d] / t_k[d], 3 * I_err[d] / t_k[d], color="C0", alpha=0.3, label="frank's ±3σ")
+a.plot(sol.r[d], sol.mean[d] / t_k[d] - 1, "C0o-", ms=3, label="frank")
+a.plot(sol.r[d], sol_nf.mean[d] / t_k[d] - 1, "C2--", label="frank, noise-free axisymmetric truth")
+a.plot(sol.r[d], I_blind[d] / t_k[d] - 1, "C3x", ms=5, label="sgdisc.blind")
+a.axhline(0, c="k", lw=0.5)
+for r0 in (0.3, 0.5, 0.7):
+    a.axvline(sol.r[np.argmin(np.abs(sol.r - r0))], c="0.7", lw=0.5, ls=":")
+a.set(xlabel="r [arcsec]", ylabel="I / I_true − 1", ylim=(-0.2, 0.2), title="relative to the truth (dotted: the checked radii)")
+a.title.set_fontsize(9); a.legend(fontsize=7)
+fig.tight_layout()
+fig_profile = fig"""),
+        md("""## 6. The residual visibilities, imaged
+
+R = V − V_frank (frank's `predict` puts the model back at the fitted centre), imaged as the
+observation was (Briggs 0.5, the same cell, 2× the model's field) and CLEANed with sgdisc's
+Högbom CLEAN (major cycles from the residual visibilities) inside a 1.2″ mask to 2× the thermal RMS,
+then restored with the beam fitted to the PSF. σ is the robust RMS of the restored residual
+map *off-source*: outside the mask grown by a beam, inside the primary beam (`noise_image`).
+For comparison, the noise-free spiral alone — the sky model minus its azimuthal average, through
+the same uv coverage and imaging — shows where the arms are."""),
+        code("""N_IMG, dx = 2 * n, pix * ARCSEC
+R = V - sol.predict(u, v)
+wi = ouv.imaging_weights(u, v, vt.sigma, "briggs:0.5", N_IMG, dx)
+sigma_thermal = float(np.sqrt(np.sum(np.asarray(wi) ** 2 * vt.sigma ** 2)) / np.sum(wi))   # Jy/beam
+psf = np.asarray(ouv.dirty_beam(wi, u, v, 2 * N_IMG, dx))
+beam = fit_psf(psf[N_IMG - 32: N_IMG + 32, N_IMG - 32: N_IMG + 32], pix)
+mask = circular_mask((N_IMG, N_IMG), 1.2 / pix)
+
+def residual_fn(model):                                   # exact major cycle: dirty image of R - V(model)
+    return ouv.dirty_image(R - ouv.visibilities_nufft(model, u, v, dx), wi, u, v, N_IMG, dx)
+
+t0 = time.perf_counter()
+cr = clean(residual_fn(np.zeros((N_IMG, N_IMG))), psf, mask, 2 * sigma_thermal, residual_fn=residual_fn)
+res_img = np.asarray(restore(cr.model, cr.residual, beam, pix))
+print(f"CLEAN of the residual: {cr.iterations} components, {cr.n_major_cycles} major cycles, "
+      f"{cr.stop_reason}, {time.perf_counter() - t0:.1f} s")
+region = noise_image.off_source_region((N_IMG, N_IMG), mask, beam, pix, vt.freq_ghz)
+sigma = noise_image.sigma_image(res_img, region)
+# the spiral alone, noise-free, through the same coverage and weights (dirty, restored only for display)
+V_sp = np.asarray(ouv.visibilities_nufft(sky_pb - sky_axi, u, v, dx))
+sp_img = np.asarray(ouv.dirty_image(V_sp, wi, u, v, N_IMG, dx))
+on = circular_mask((N_IMG, N_IMG), 1.0 / pix)
+rho = np.corrcoef(res_img[on], sp_img[on])[0, 1]
+frac3 = np.mean(np.abs(res_img[on]) > 3 * sigma)
+print(f"thermal RMS {sigma_thermal * 1e6:.0f} uJy/beam; residual map off-source {sigma * 1e6:.0f} uJy/beam "
+      f"({sigma / sigma_thermal:.2f} x thermal); on the disc (r < 1\\") RMS {res_img[on].std() * 1e6:.0f} uJy/beam "
+      f"= {res_img[on].std() / sigma:.1f} sigma, {100 * frac3:.0f} % of its pixels beyond ±3 sigma")
+print(f"correlation of the residual map with the noise-free spiral: {rho:.2f}")
+print("spirals visible in the residual map:", "yes" if rho > 0.5 and frac3 > 0.05 else "no")
+# The off-source noise is the thermal noise the UVFITS weights predict: measured 1.13 x (the CLEANed residual's
+# faint sidelobes), +- 4 % from the ~500 beams off-source; weights off by a factor 2 would give 0.80 or 1.6.
+# And the residual is the spiral (a wrong centre leaves a dipole: correlation 0.03, and the geometry check fails).
+assert 0.9 < sigma / sigma_thermal < 1.3 and rho > 0.5"""),
+        code("""from matplotlib.patches import Ellipse
+from sgdisc.observe import read_image
+
+def extent(npx):                                          # [Dec, RA] pixels, phase centre at npx//2, RA to the left
+    h = npx // 2
+    return np.array([h + 0.5, -(npx - h) + 0.5, -h - 0.5, npx - h - 0.5]) * pix
+
+obs_img = np.squeeze(read_image(os.path.join(run_dir, "obs_220GHz.fits"))[0])   # what sgdisc run imaged
+fig, ax = plt.subplots(1, 3, figsize=(13, 4))
+panels = ((obs_img * 1e3, "the observation (sgdisc run, CLEANed) [mJy/beam]", None),
+          (res_img / sigma, "V − frank, CLEANed [σ]; contours ±3σ", 8),
+          (sp_img / sigma, "the noise-free spiral alone [σ]; the same contours", 8))
+for a, (img, title, vmax) in zip(ax, panels):
+    if vmax is None:
+        im = a.imshow(img, origin="lower", extent=extent(img.shape[0]), cmap="inferno")
+    else:
+        im = a.imshow(img, origin="lower", extent=extent(img.shape[0]), cmap="RdBu_r", vmin=-vmax, vmax=vmax)
+        a.contour(res_img / sigma, levels=[-3, 3], colors=["navy", "darkred"], linewidths=0.8,
+                  extent=extent(N_IMG), origin="lower")
+    a.set_title(title, fontsize=8)
+    a.set(xlabel="ΔRA [arcsec]", ylabel="ΔDec [arcsec]", xlim=(1.5, -1.5), ylim=(-1.5, 1.5))
+    fig.colorbar(im, ax=a, shrink=0.85)
+ax[1].add_patch(Ellipse((1.2, -1.2), beam.bmin, beam.bmaj, angle=-beam.bpa, fc="none", ec="k"))
+fig.tight_layout()
+fig_resid = fig
+out = os.environ.get("SGDISC_TUTORIAL_FIGURES")   # experiments/make_tutorials.py --figures sets it to figures/
+if out:
+    fig_profile.savefig(os.path.join(out, "tutorial_frank_profile.png"), dpi=110)
+    fig_resid.savefig(os.path.join(out, "tutorial_frank_residual.png"), dpi=110)
+    print("wrote the figures to", out)"""),
+        md("""## What it shows
+
+* frank recovers the disc's flux to a fraction of a per cent and its profile to a few per cent
+  at the radii the beam resolves; where it differs from the truth by more than its error bars,
+  it agrees with frank's fit to the noise-free axisymmetric truth: the limit is the resolution
+  (the unresolved central peak, the sharp edge at 1″, and the ringing they cause), not noise.
+  sgdisc's own frank-style fit (`sgdisc.blind`) gives the same profile.
+* The residual map, V − frank imaged and CLEANed, has close to thermal noise off-source and the
+  spiral on the disc: ±3σ contours trace all six arms, matching the noise-free spiral pattern. This
+  is the residual that `sgdisc.blind`'s search projects onto its log-spiral templates (docs/detect.md,
+  "Blind detection").
+* When this tutorial was written (seed 1): frank's flux 2.3155 Jy against 2.3154 Jy in the sky model;
+  the profile within 1–3 % of the truth at 0.3–0.7″ and within 0.5σ of frank on the noise-free
+  truth; sgdisc.blind within 2.5 % of the peak of frank; the residual map's off-source RMS
+  67 µJy/beam against 59 µJy/beam thermal (1.13×), 3.3σ RMS on the disc with 28 % of its pixels
+  beyond ±3σ, correlation 0.94 with the noise-free spiral: **the spirals are visible**. About 40 s
+  on a loaded 2-core machine, half of it `sgdisc run`.
+* To see where the arms fade, make the scene harder (`distance_pc = 140`, `time_s = 60`, a compact
+  array) and rerun; the blind search (`detect.blind = true`) then says how significant what is left is.
+* frank's formal uncertainties hold for the noise alone; they know nothing of the resolution limit,
+  and on real data (calibration errors, a wrong geometry) they are lower bounds.
+
+The figures as `experiments/make_tutorials.py --figures` writes them:
+
+![frank's profile against the truth](../figures/tutorial_frank_profile.png)
+![the residual map](../figures/tutorial_frank_residual.png)"""),
+    ]
+    return nb
+
+
 def main():
     os.makedirs(OUT, exist_ok=True)
     for name, make in (("01_disc_and_spirals.ipynb", disc_and_spirals),
                        ("02_alma_image_and_detectability.ipynb", alma_image_and_detectability),
-                       ("03_a_fit.ipynb", a_fit)):
+                       ("03_a_fit.ipynb", a_fit),
+                       ("04_frank_residuals.ipynb", frank_residuals)):
         path = os.path.join(OUT, name)
         nb = make()
         for i, cell in enumerate(nb.cells):  # stable ids: regenerating does not churn the files
             cell["id"] = f"cell-{i:02d}"
         nbf.write(nb, path)
         print("wrote", os.path.relpath(path))
+    if "--figures" in sys.argv[1:]:
+        write_figures()
+
+
+def write_figures():
+    """Execute 04_frank_residuals.ipynb with SGDISC_TUTORIAL_FIGURES = figures/ (the notebook saves its
+    two PNGs there when the variable is set; the test suite runs it without)."""
+    import nbclient
+
+    root = os.path.join(HERE, "..")
+    figs = os.path.join(root, "figures")
+    os.makedirs(figs, exist_ok=True)
+    os.environ["SGDISC_TUTORIAL_FIGURES"] = os.path.abspath(figs)
+    nb = nbf.read(os.path.join(OUT, "04_frank_residuals.ipynb"), as_version=4)
+    nbclient.NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": root}}).execute()
+    for cell in nb.cells:  # the numbers the notebook printed
+        for o in cell.get("outputs", []):
+            if o.get("output_type") == "stream" and o.get("name") == "stdout":
+                print(o["text"], end="")
+    print("wrote figures/tutorial_frank_profile.png, figures/tutorial_frank_residual.png")
 
 
 if __name__ == "__main__":

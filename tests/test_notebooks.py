@@ -16,6 +16,8 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NOTEBOOKS = sorted(glob.glob(os.path.join(ROOT, "docs", "tutorials", "*.ipynb")))
 TIMEOUT_S = 600  # per cell, as nbclient counts it
+# optional packages a notebook needs beyond the test extra's notebook runner (skip, not fail, without them)
+NEEDS = {"04_frank_residuals.ipynb": ("frank",)}
 
 RUNNER = """
 import sys
@@ -67,6 +69,8 @@ def test_notebook_executes(path):
     pytest.importorskip("nbformat")
     pytest.importorskip("nbclient")
     pytest.importorskip("ipykernel")
+    for mod in NEEDS.get(os.path.basename(path), ()):
+        pytest.importorskip(mod)
     start_in_background([path])  # no-op if conftest already queued it
     rc, err = _futures[path].result()
     assert rc == 0, err[-3000:]
