@@ -328,6 +328,8 @@ class ThinDiscModel:
     grid: :class:`sgdisc.rt.thin.PixelGrid` of the model image; freq_ghz; distance_pc; mstar_msun;
     r_in_au, alpha_visc, preset: the disc solver's; spiral_a_au, spiral_b, amplitude, beta_fixed: the
     spiral's; star: optional :class:`sgdisc.rt.Star` (a point source, as in ``sgdisc run``);
+    t_table: optional (R_cm, T_K) arrays, a fixed temperature T(R) replacing the semi-analytic one
+    (a Monte Carlo temperature of the outer loop, docs/fit.md);
     edge_margin: the solver runs to (1 + margin) R_out and Sigma is tapered at R_out over
     w = max(edge_width R_out, one sub-pixel), and likewise at R_in (the solver starting at
     max(R_in - 4 w_in, R_in/4)); n_radii: solver radii."""
@@ -347,6 +349,7 @@ class ThinDiscModel:
     edge_margin: float = 0.3
     edge_width: float = 0.02
     n_radii: int = 256
+    t_table: Optional[tuple] = None  # (R_cm, T_K): a fixed T(R) (e.g. Monte Carlo) instead of the semi-analytic one
 
     @classmethod
     def for_data(cls, data, *, r_out_max_au: float = 200.0, n_sub: int = 3, npix: Optional[int] = None, **kw):
@@ -402,7 +405,7 @@ class ThinDiscModel:
                                    distance_pc=self.distance_pc, incl_deg=p["incl_deg"], pa_deg=p["pa_deg"],
                                    dx_arcsec=p["dx_arcsec"] - l0, dy_arcsec=p["dy_arcsec"] - m0,
                                    a_max_cm=p["a_max_mm"] * 0.1, dust_to_gas=p["dust_to_gas"], t_irr=p["t_irr_k"],
-                                   star=self.star, t_scale=p["t_scale"])
+                                   star=self.star, t_scale=p["t_scale"], t_table=self.t_table)
         return img[0]
 
     def primary_beam(self):

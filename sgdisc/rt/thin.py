@@ -91,14 +91,20 @@ def dust_kappa_abs(freq_ghz, a_max_cm, a_min_cm: float = 0.1e-4, q: float = 3.5,
 
 
 def thin_disc_intensity(profile: DiscProfile, spiral: SpiralParams, nu_hz, R, phi, kappa, *, dust_to_gas=0.01,
-                        t_irr=0.0, star: Star | None = None, cos_i=1.0, t_scale=1.0):
+                        t_irr=0.0, star: Star | None = None, cos_i=1.0, t_scale=1.0, t_table=None):
     """I_nu(R, phi) [erg s^-1 cm^-2 Hz^-1 sr^-1], shape (n_freq,) + R.shape; kappa (n_freq,)
     [cm^2 per g of dust]. T(R) = t_scale x ``temperature.semi_analytic_midplane`` (t_scale = 1:
-    the model itself; the fit's temperature nuisance otherwise)."""
+    the model itself; the fit's temperature nuisance otherwise). ``t_table`` = (R_cm, T_K) arrays:
+    T(R) log-log interpolated from that table instead (e.g. a Monte Carlo temperature; end values
+    beyond it), times t_scale."""
     from .temperature import semi_analytic_midplane
 
     sig = surface_density(profile, R, phi, spiral)
-    T = t_scale * semi_analytic_midplane(profile, R, t_irr, star)
+    if t_table is None:
+        T = t_scale * semi_analytic_midplane(profile, R, t_irr, star)
+    else:
+        r_t, T_t = (jnp.asarray(x, jnp.float64) for x in t_table)
+        T = t_scale * jnp.exp(jnp.interp(jnp.log(jnp.maximum(R, r_t[0])), jnp.log(r_t), jnp.log(T_t)))
     nu = jnp.reshape(jnp.asarray(nu_hz), (-1,) + (1,) * R.ndim)
     tau = jnp.reshape(kappa, nu.shape) * dust_to_gas * sig[None] / cos_i
     B = planck_nu(nu, jnp.maximum(T, 1e-3)[None])
@@ -108,7 +114,7 @@ def thin_disc_intensity(profile: DiscProfile, spiral: SpiralParams, nu_hz, R, ph
 def thin_disc_image(profile: DiscProfile, spiral: SpiralParams, freq_ghz, pixels: PixelGrid, *, distance_pc,
                     incl_deg=0.0, pa_deg=0.0, dx_arcsec=0.0, dy_arcsec=0.0, a_max_cm=0.2, dust_to_gas=0.01,
                     t_irr=0.0, star: Star | None = None, kappa_abs=None, star_in_image: bool = True,
-                    t_scale=1.0):
+                    t_scale=1.0, t_table=None):
     """Sky image [Jy/pixel], shape (n_freq, npix, npix), of a thin vertically isothermal disc.
 
     profile: one disc (``sgdisc.solve_disc`` / ``solve_disc_cgs``); spiral: ``SpiralParams``;
@@ -118,7 +124,7 @@ def thin_disc_image(profile: DiscProfile, spiral: SpiralParams, freq_ghz, pixels
     star: its temperature heats the disc (through ``semi_analytic_midplane``) and, with
     ``star_in_image``, its blackbody flux pi R*^2 B_nu(T*)/d^2 is added at the disc centre,
     shared bilinearly between the four nearest pixels (differentiable in the offset);
-    t_scale: a factor on the disc temperature (:func:`thin_disc_intensity`).
+    t_scale, t_table: a factor on the disc temperature, a tabulated T(R) (:func:`thin_disc_intensity`).
     """
     freq = np.atleast_1d(np.asarray(freq_ghz, dtype=np.float64))
     nu = freq * 1e9
@@ -128,7 +134,7 @@ def thin_disc_image(profile: DiscProfile, spiral: SpiralParams, freq_ghz, pixels
     R = jnp.hypot(x, y)
     phi = jnp.mod(jnp.arctan2(y, x), 2 * jnp.pi)
     I = thin_disc_intensity(profile, spiral, nu, R, phi, kappa, dust_to_gas=dust_to_gas, t_irr=t_irr, star=star,
-                            cos_i=jnp.cos(jnp.deg2rad(incl_deg)), t_scale=t_scale)
+                            cos_i=jnp.cos(jnp.deg2rad(incl_deg)), t_scale=t_scale, t_table=t_table)
     n, k = pixels.npix, pixels.n_sub
     I = I.reshape(freq.size, n, k, n, k).mean(axis=(2, 4))
     omega_pix = (pixels.pixel_arcsec * const.ARCSEC) ** 2

@@ -1,0 +1,444 @@
+"""Test data sgdisc did not make: a self-gravitating disc whose temperatures and images come from
+another radiative-transfer code (Hyperion, Robitaille 2011, A&A 536, A79; built from its source
+release) and whose visibilities come from the CASA ALMA simulator (simobserve, tclean).
+
+Only the density is sgdisc's: the Q = 2 disc of the model family being fitted (the published
+conventions of Hall et al. 2016: log spirals of amplitude alpha_grav^1/2, sech^2 vertical profile),
+cell-averaged on Hyperion's spherical grid, with sgdisc's size-averaged D03 opacity written in
+Hyperion's dust format. Everything after that is the other codes: Hyperion's Monte Carlo
+temperatures (Lucy iterations, modified random walk, star-only or star + accretion heating) and its
+ray-traced image at the ALMA frequency; CASA's simobserve (C40-x, tsys-atm noise) and tclean.
+
+Four steps, each in its own environment (none of the other codes is a dependency of sgdisc):
+
+    python3 experiments/othercode_data.py inputs  --case A          # sgdisc's environment
+    <hyperion venv>/bin/python experiments/othercode_data.py hyperion --case A
+    <casa venv>/bin/python experiments/othercode_data.py casa --case A
+    python3 experiments/othercode_data.py pack --case A              # -> tests/data/othercode/
+
+How to build the other codes (once, outside the repository): Hyperion 0.9.11 from its source
+release on PyPI (`pip download hyperion==0.9.11 --no-binary hyperion --no-deps`; needs gfortran,
+HDF5 with Fortran bindings and an MPI compiler wrapper, e.g. Debian's gfortran, libhdf5-dev,
+mpich); `./configure && make serial` (add -O2 to the FC line of the Makefile), then
+`pip install .` of the same tree into a venv with numpy < 2.4, h5py, astropy, and put
+bin/ on PATH (or set HYPERION_BIN). CASA: ../shared/reference/casa/README.md.
+Work files go to $OTHERCODE_WORK (default ./othercode_work, git-ignored).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+WORK = pathlib.Path(os.environ.get("OTHERCODE_WORK", ROOT / "othercode_work"))
+PACK = ROOT / "tests" / "data" / "othercode"
+
+AU = 1.495978707e13
+PC = 3.0856775814913673e18
+LSUN = 3.828e33
+RSUN = 6.957e10
+MSUN = 1.98840987e33
+C_LIGHT = 2.99792458e10
+
+# The cases: the disc (physical preset), the scene, the heating. Face-on, so PA sets only the
+# spiral phase. Sizes kept so that each case's packed visibilities are ~1-3 MB.
+CASES = {
+    # Hall et al. (2016) Fig. 6.8a disc, star-only heating (as the issue's report), C40-5 220 GHz 1 h.
+    "A": dict(mdot_msun_yr=2.8e-7, r_out_au=100.0, m=10, heating="star", freq_ghz=220.0, array="alma.cycle4.5.cfg",
+              time_s=3600.0, integration_s=60.0, dpc=140.0, n_photons=1_000_000, n_ray=20_000_000),
+    # The same disc with accretion heating too (viscous dissipation as a distributed source).
+    "B": dict(mdot_msun_yr=2.8e-7, r_out_au=100.0, m=10, heating="star+accretion", freq_ghz=220.0,
+              array="alma.cycle4.5.cfg", time_s=3600.0, integration_s=60.0, dpc=140.0, n_photons=200_000,
+              n_ray=20_000_000, n_iter=5),  # map-source packets random-walk out of tau ~ 1e4: 1.5e3 packets/s
+    # A smaller, fainter disc (fewer visibilities: the CI case).
+    "C": dict(mdot_msun_yr=1e-7, r_out_au=60.0, m=6, heating="star", freq_ghz=345.0, array="alma.cycle4.4.cfg",
+              time_s=1200.0, integration_s=60.0, dpc=140.0, n_photons=1_000_000, n_ray=10_000_000),
+}
+STAR = dict(mass_msun=1.0, radius_rsun=2.325, teff_k=4350.0)  # sgdisc's default star (Hall et al. 2016)
+N_PIX = 256
+
+
+def case_dir(case: str) -> pathlib.Path:
+    d = WORK / f"case_{case}"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+# ------------------------------------------------------------------------------------- step 1
+def step_inputs(case: str) -> None:
+    """sgdisc's part: the density of the model family on a full-sphere (r, theta, phi) grid, the
+    dust opacity (sgdisc's size-averaged D03 Mie table) and the accretion heating per cell."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from sgdisc import dust as _dust
+    from sgdisc import structure
+    from sgdisc.disc import solve_disc
+    from sgdisc.grid import SphericalGrid
+
+    c = CASES[case]
+    prof = solve_disc(c["mdot_msun_yr"], c["r_out_au"], mstar=STAR["mass_msun"], preset="physical")
+    r_in = float(prof.r[0])  # cm
+    h_over_r = np.maximum(np.asarray(prof.h_sg), np.asarray(prof.h)) / np.asarray(prof.r)
+    psi_max = min(5.0 * float(np.nanmax(h_over_r)), np.pi / 2 - 0.05)
+    # r: log cells from r_in to 1.3 R_out; theta: 48 cells concentrated on the midplane, both
+    # hemispheres (Hyperion has no mirror plane), empty caps; phi: 12 cells per arm.
+    n_r = 110
+    r_w = np.geomspace(r_in, 1.3 * float(prof.r[-1]), n_r + 1)
+    n_half = 24
+    dpsi = np.geomspace(1e-3, 1.0, n_half) * psi_max
+    dpsi = np.concatenate([[0.0], dpsi])
+    t_lo = np.pi / 2 - dpsi[::-1]
+    theta_w = np.concatenate([[0.0], t_lo, (np.pi / 2 + dpsi)[1:], [np.pi]])
+    n_phi = 12 * int(c["m"])
+    phi_w = np.linspace(0.0, 2 * np.pi, n_phi + 1)
+    grid = SphericalGrid(r_walls=r_w, theta_walls=theta_w, phi_walls=phi_w, mirror=False)
+    spiral = structure.make_spiral_params(m=int(c["m"]))
+    dustp = _dust.make_dust_params(n_dust=1)
+    model = structure.build_disc_model(prof, grid, spiral=spiral, dust=dustp)
+    rho_d = np.asarray(model.rho_dust)[0] if np.ndim(model.rho_dust) == 4 else np.asarray(model.rho_dust)
+
+    table = _dust.load_opacity_table()
+    kabs, ksca, g = [np.asarray(x) for x in _dust.size_averaged_opacity(dustp.a_min, dustp.a_max, dustp.q, table)]
+    lam = table.lam_um
+
+    # Accretion heating: viscous dissipation per unit area (both faces) Q+ = 9/4 nu Sigma Omega^2
+    # = 3 Mdot Omega^2 / (4 pi) for a steady disc (nu Sigma = Mdot / 3 pi), spread over the
+    # column with the density, i.e. per gram of dust q+ = Q+ / Sigma_dust (uniform in z).
+    R_c = (grid.r_centres[:, None, None] * np.sin(0.5 * (theta_w[1:] + theta_w[:-1]))[None, :, None])
+    G = 6.674e-8
+    omega2 = G * STAR["mass_msun"] * MSUN / R_c ** 3
+    mdot = c["mdot_msun_yr"] * MSUN / 3.15576e7
+    sig_d = np.interp(R_c, np.asarray(prof.r), np.asarray(prof.sigma) * dustp.dust_to_gas, right=0.0)
+    q_per_g = np.where(sig_d > 0, 3 * mdot * omega2 / (4 * np.pi) / np.maximum(sig_d, 1e-300), 0.0)
+    q_per_g = np.broadcast_to(q_per_g, rho_d.shape) * (rho_d > 0)
+    vol = np.asarray(grid.volumes)
+    t_guess = np.interp(R_c, np.asarray(prof.r), np.asarray(prof.temperature))  # for the sources' spectra
+    t_guess = np.broadcast_to(t_guess, rho_d.shape)
+    l_acc = float(np.sum(q_per_g * rho_d * vol))
+    out = case_dir(case) / "inputs.npz"
+    np.savez(out, r_walls=r_w, theta_walls=theta_w, phi_walls=phi_w, rho_dust=rho_d, lam_um=lam,
+             kabs=kabs, ksca=ksca, g=g, q_acc_per_g=q_per_g, t_guess=t_guess, volumes=vol, l_acc=l_acc,
+             mass_dust_g=float(np.sum(rho_d * vol)), case=json.dumps(c), star=json.dumps(STAR))
+    print(f"case {case}: grid {grid.shape} ({grid.n_cells} cells), r {r_in / AU:.3g}-{r_w[-1] / AU:.3g} au, "
+          f"psi_max {psi_max:.3f}, dust mass {np.sum(rho_d * vol) / MSUN:.3e} Msun, L_acc {l_acc / LSUN:.3g} Lsun, "
+          f"kabs(1.3 mm) {np.interp(1300.0, lam, kabs):.3g} cm^2/g -> {out}")
+
+
+# ------------------------------------------------------------------------------------- step 2
+def _hyperion_dust(path, d, scattering: bool):
+    from hyperion.dust import IsotropicDust
+
+    # extended from the table's 3 mm to 3 cm as power laws through its last two points (map
+    # sources of cold cells emit there; Hyperion refuses photons outside the dust's range)
+    lam, kabs, ksca0, g = d["lam_um"], d["kabs"], d["ksca"], d["g"]
+    if lam[-1] < 3e4:
+        lam_x = np.geomspace(lam[-1], 3e4, 12)[1:]
+        slope = lambda k: np.log(k[-1] / k[-2]) / np.log(lam[-1] / lam[-2])  # noqa: E731
+        kabs = np.concatenate([kabs, kabs[-1] * (lam_x / lam[-1]) ** slope(kabs)])
+        ksca0 = np.concatenate([ksca0, ksca0[-1] * (lam_x / lam[-1]) ** slope(ksca0)])
+        g = np.concatenate([g, np.full(lam_x.size, g[-1])])
+        lam = np.concatenate([lam, lam_x])
+    nu = C_LIGHT / (lam * 1e-4)
+    ksca = ksca0 * (1.0 - g) if scattering else np.zeros_like(ksca0)  # isotropic, reduced
+    chi = kabs + ksca
+    order = np.argsort(nu)
+    dust = IsotropicDust(nu[order], (ksca / chi)[order], chi[order])
+    dust.set_lte_emissivities(n_temp=1200, temp_min=2.0, temp_max=2000.0)
+    dust.write(str(path))
+
+
+def _to_hyp(a):
+    """sgdisc (r, theta, phi) -> Hyperion (phi, theta, r), with an empty first radial cell from
+    r = 0 to the inner rim (Hyperion's spherical grid starts at the origin, where the star is)."""
+    a = np.asarray(a)
+    a = np.concatenate([np.zeros_like(a[:1]), a], axis=0)
+    return np.ascontiguousarray(a.transpose(2, 1, 0))
+
+
+def _hyp_r_walls(r_walls):
+    return np.concatenate([[0.0], r_walls])
+
+
+def _unreached(q, rho):
+    """Dusty cells at the floor of q (specific energy or temperature): no packet reached them."""
+    dusty = rho > 0
+    floor = float(np.min(q[dusty])) if dusty.any() else 0.0
+    return dusty & (q <= floor * (1 + 1e-6))
+
+
+def _fill_columns(q, unreached):
+    """q with each unreached cell given the value of the nearest reached cell towards the surface
+    along axis 1 (theta, pole to midplane in each hemisphere; the same axis in sgdisc's (r, theta,
+    phi) and Hyperion's (phi, theta, r) order)."""
+    q = np.array(q, dtype=np.float64)
+    if not unreached.any():
+        return q
+    n_t = q.shape[1]
+    for order in (list(range(0, n_t // 2)), list(range(n_t - 1, n_t // 2 - 1, -1))):
+        last = q[:, order[0], :].copy()
+        for j in order:
+            bad = unreached[:, j, :]
+            q[:, j, :] = np.where(bad, last, q[:, j, :])
+            last = q[:, j, :].copy()
+    return q
+
+
+def step_hyperion(case: str) -> None:
+    """Hyperion's part. Run 1: Lucy iterations with the modified random walk and the PDA for the
+    temperatures (isotropic scattering with the reduced albedo), from the star (a point source)
+    and, for 'accretion' cases, the viscous dissipation as map sources binned by temperature.
+    Run 2: the monochromatic ray-traced image at the observing frequency, face-on, with run 1's
+    temperatures and absorption-only dust (the emission model the fit assumes; scattering at
+    ALMA wavelengths is a separate question)."""
+    from hyperion.model import Model, ModelOutput
+
+    hb = os.environ.get("HYPERION_BIN")
+    if hb:
+        os.environ["PATH"] = hb + os.pathsep + os.environ["PATH"]
+    wd = case_dir(case)
+    d = dict(np.load(wd / "inputs.npz"))
+    c = json.loads(str(d["case"]))
+    st = json.loads(str(d["star"]))
+    _hyperion_dust(wd / "dust_sca.hdf5", d, True)
+    _hyperion_dust(wd / "dust_abs.hdf5", d, False)
+    rho = _to_hyp(d["rho_dust"])
+
+    m = Model()
+    m.set_spherical_polar_grid(_hyp_r_walls(d["r_walls"]), d["theta_walls"], d["phi_walls"])
+    m.add_density_grid(rho, str(wd / "dust_sca.hdf5"))
+    lum = 4 * np.pi * (st["radius_rsun"] * RSUN) ** 2 * 5.670374419e-5 * st["teff_k"] ** 4
+    m.add_point_source(luminosity=lum, temperature=st["teff_k"], position=(0.0, 0.0, 0.0))
+    n_map = 0
+    if "accretion" in c["heating"]:
+        lcell = d["q_acc_per_g"] * d["rho_dust"] * d["volumes"]
+        tg = np.maximum(d["t_guess"], 5.0)
+        edges = np.geomspace(tg[lcell > 0].min() * 0.999, tg[lcell > 0].max() * 1.001, 6)
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sel = (lcell > 0) & (tg >= lo) & (tg < hi)
+            if not sel.any():
+                continue
+            src = m.add_map_source()
+            src.luminosity = float(lcell[sel].sum())
+            src.temperature = float(np.sqrt(lo * hi))
+            src.map = _to_hyp(np.where(sel, lcell, 0.0))
+            n_map += 1
+    m.set_n_initial_iterations(int(c.get("n_iter", 10)))
+    m.set_convergence(True, percentile=99.0, absolute=2.0, relative=1.02)
+    m.set_mrw(True, gamma=2.0)
+    m.set_pda(False)  # Hyperion's iterative PDA does not finish on 4e5+ cells in reasonable time
+    m.set_n_photons(initial=int(c["n_photons"]), imaging=0)
+    m.set_copy_input(False)
+    m.write(str(wd / "temp.rtin"), overwrite=True)
+    t0 = time.perf_counter()
+    m.run(str(wd / "temp.rtout"), logfile=str(wd / "temp.log"), mpi=False, overwrite=True)
+    t_mc = time.perf_counter() - t0
+    out = ModelOutput(str(wd / "temp.rtout"))
+    q = out.get_quantities()
+    se = q["specific_energy"].array[0] if isinstance(q["specific_energy"].array, list) else q["specific_energy"].array
+    temp = q["temperature"].array[0] if isinstance(q["temperature"].array, list) else q["temperature"].array
+
+    # Cells no packet reached keep Hyperion's minimum: give them the specific energy of the
+    # nearest reached cell towards the surface in their (r, phi) column (the isothermal interior
+    # of a passively heated disc; in accretion-heated cells the map sources emit, so they are reached)
+    se = np.array(se, dtype=np.float64)
+    rho_h = rho
+    unreached = _unreached(se, rho_h)
+    se = _fill_columns(se, unreached)
+    n_filled = int(unreached.sum())
+    temp = np.asarray(temp, dtype=np.float64)
+    lam_obs = C_LIGHT / (c["freq_ghz"] * 1e9) * 1e4
+    m2 = Model()
+    m2.set_spherical_polar_grid(_hyp_r_walls(d["r_walls"]), d["theta_walls"], d["phi_walls"])
+    m2.add_density_grid(rho, str(wd / "dust_abs.hdf5"), specific_energy=np.asarray(se))
+    m2.set_n_initial_iterations(0)
+    m2.set_raytracing(True)
+    m2.set_monochromatic(True, wavelengths=[lam_obs])
+    im = m2.add_peeled_images(sed=False, image=True)
+    im.set_viewing_angles([0.0], [0.0])
+    im.set_image_size(N_PIX, N_PIX)
+    half = 1.2 * c["r_out_au"] * AU
+    im.set_image_limits(-half, half, -half, half)
+    m2.set_n_photons(imaging_sources=0, imaging_dust=0, raytracing_sources=0, raytracing_dust=int(c["n_ray"]))
+    m2.set_copy_input(False)
+    m2.write(str(wd / "image.rtin"), overwrite=True)
+    t0 = time.perf_counter()
+    m2.run(str(wd / "image.rtout"), logfile=str(wd / "image.log"), mpi=False, overwrite=True)
+    t_im = time.perf_counter() - t0
+    out2 = ModelOutput(str(wd / "image.rtout"))
+    img = out2.get_image(units="Jy", distance=c["dpc"] * PC)
+    try:  # the temperatures of the filled specific energies, as Hyperion converts them
+        t2 = out2.get_quantities()["temperature"].array
+        temp = np.asarray(t2[0] if isinstance(t2, list) else t2, dtype=np.float64)
+    except Exception:  # noqa: BLE001  (older outputs: keep run 1's)
+        pass
+    jy_px = np.asarray(img.val)[0, :, :, 0]  # (y, x) Jy per pixel
+    np.savez(wd / "hyperion.npz", jy_per_pixel=jy_px, pixel_au=2 * half / N_PIX / AU,
+             temperature=np.asarray(temp).transpose(2, 1, 0)[1:], lam_um=lam_obs, t_mc_s=t_mc, t_image_s=t_im,
+             n_map_sources=n_map, n_unreached_filled=n_filled, n_cells_with_dust=int((rho_h > 0).sum()))
+    _write_sky_fits(wd / "sky.fits", jy_px, 2 * half / N_PIX / AU, c["dpc"], c["freq_ghz"])
+    print(f"case {case}: Hyperion MC {t_mc:.0f} s ({n_map} map sources; {n_filled} of {int((rho_h > 0).sum())} "
+          f"dusty cells unreached, filled from their column), image {t_im:.0f} s; "
+          f"F_nu = {jy_px.sum():.4g} Jy at {c['freq_ghz']:g} GHz, peak {jy_px.max():.3g} Jy/px")
+
+
+def _write_sky_fits(path, jy_px, pixel_au, dpc, freq_ghz):
+    """The sky model as simobserve reads it: Jy/pixel, RA---SIN/DEC--SIN/FREQ/STOKES, the disc centre
+    on the pixel corner at the image centre (CRPIX N/2 + 0.5), J2000 16h00m -24d (transit at 89 deg
+    elevation at refdate 2014/05/21 for ALMA's latitude is not needed: simobserve uses hourangle)."""
+    from astropy.io import fits
+
+    n = jy_px.shape[0]
+    pix_deg = pixel_au / dpc / 3600.0
+    h = fits.Header()
+    h["BUNIT"] = "Jy/pixel"
+    for i, (ct, crv, cd, crp, cu) in enumerate([("RA---SIN", 240.0, -pix_deg, n / 2 + 0.5, "deg"),
+                                                ("DEC--SIN", -24.0, pix_deg, n / 2 + 0.5, "deg"),
+                                                ("FREQ", freq_ghz * 1e9, 7.5e9, 1.0, "Hz"),
+                                                ("STOKES", 1.0, 1.0, 1.0, "")], start=1):
+        h[f"CTYPE{i}"], h[f"CRVAL{i}"], h[f"CDELT{i}"], h[f"CRPIX{i}"], h[f"CUNIT{i}"] = ct, crv, cd, crp, cu
+    h["EQUINOX"] = 2000.0
+    h["RADESYS"] = "FK5"
+    h["ORIGIN"] = "Hyperion 0.9.11 via sgdisc experiments/othercode_data.py"
+    fits.writeto(path, jy_px[None, None].astype(np.float32), h, overwrite=True)
+
+
+def step_sky(case: str) -> None:
+    """The sky FITS from Hyperion's image (also done at the end of step 'hyperion')."""
+    wd = case_dir(case)
+    h = np.load(wd / "hyperion.npz")
+    c = json.loads(str(np.load(wd / "inputs.npz")["case"]))
+    _write_sky_fits(wd / "sky.fits", h["jy_per_pixel"], float(h["pixel_au"]), c["dpc"], c["freq_ghz"])
+
+
+# ------------------------------------------------------------------------------------- step 3
+def step_casa(case: str) -> None:
+    """CASA's part: simobserve (tsys-atm noise, PWV 1.262 mm, 60 s integrations, transit) of the
+    Hyperion sky, the noisy visibilities exported as UVFITS, and a tclean image (Briggs 0.5,
+    Hogbom to 3 x the natural-weight thermal RMS, circular mask 1.15 R_out) exported as FITS."""
+    from casatasks import exportfits, exportuvfits, simobserve, tclean
+    from casatools import table
+
+    wd = case_dir(case)
+    c = json.loads(str(np.load(wd / "inputs.npz")["case"]))
+    os.chdir(wd)
+    proj = "sim"
+    cfg = c["array"]
+    t0 = time.perf_counter()
+    simobserve(project=proj, skymodel=str(wd / "sky.fits"), integration=f"{c['integration_s']:g}s", obsmode="int",
+               antennalist=cfg, refdate="2014/05/21", hourangle="transit", totaltime=f"{c['time_s']:g}s",
+               thermalnoise="tsys-atm", user_pwv=1.262, t_ground=270.0, seed=4242, graphics="none",
+               overwrite=True, verbose=False)
+    t_sim = time.perf_counter() - t0
+    base = os.path.join(proj, f"{proj}.{cfg[:-4]}")
+    # simobserve leaves SIGMA = WEIGHT = 1: the noise it added is measured from the noisy minus the
+    # noise-free MS (per real/imaginary part, both polarisations) and written into SIGMA and
+    # WEIGHT = 1/sigma^2, as a calibrated ALMA dataset carries it
+    tb = table()
+    tb.open(base + ".ms")
+    clean_vis = tb.getcol("DATA")
+    tb.close()
+    tb.open(base + ".noisy.ms", nomodify=False)
+    noisy = tb.getcol("DATA")
+    uvw = tb.getcol("UVW")
+    a1, a2 = tb.getcol("ANTENNA1"), tb.getcol("ANTENNA2")
+    cross = a1 != a2
+    diff = (noisy - clean_vis)[:, 0, cross]
+    sig_vis = float(np.sqrt(0.5 * (np.var(diff.real) + np.var(diff.imag))))
+    npol, nrow = noisy.shape[0], noisy.shape[2]
+    tb.putcol("SIGMA", np.full((npol, nrow), sig_vis))
+    tb.putcol("WEIGHT", np.full((npol, nrow), 1.0 / sig_vis**2))
+    tb.close()
+    n_rows = int(cross.sum())
+    rms_nat = sig_vis / np.sqrt(2.0 * n_rows)  # Stokes I, natural weighting, 2 polarisations
+    b_max = float(np.max(np.hypot(uvw[0], uvw[1])))
+    lam_m = 2.99792458e8 / (c["freq_ghz"] * 1e9)
+    beam_arcsec = lam_m / b_max * 206264.806
+    cell = beam_arcsec / 6.0
+    r_out_arcsec = c["r_out_au"] / c["dpc"]
+    imsize = int(2 ** np.ceil(np.log2(4 * r_out_arcsec / cell)))
+    if os.path.exists("vis.uvfits"):
+        os.remove("vis.uvfits")
+    exportuvfits(vis=base + ".noisy.ms", fitsfile="vis.uvfits", datacolumn="data")
+    t0 = time.perf_counter()
+    for ext in ("image", "model", "residual", "psf", "pb", "sumwt", "mask"):
+        shutil.rmtree(f"tc.{ext}", ignore_errors=True)
+    thr = 3.0 * 1.1 * rms_nat  # Briggs 0.5 costs ~10 % in RMS over natural (../shared/reference/casa)
+    tclean(vis=base + ".noisy.ms", imagename="tc", imsize=imsize, cell=f"{cell}arcsec", specmode="mfs", stokes="I",
+           weighting="briggs", robust=0.5, niter=100000, gain=0.1, threshold=f"{thr}Jy", usemask="user",
+           mask=f"circle[[{imsize // 2}pix,{imsize // 2}pix],{1.15 * r_out_arcsec / cell}pix]", gridder="standard",
+           deconvolver="hogbom")
+    t_clean = time.perf_counter() - t0
+    exportfits(imagename="tc.image", fitsimage="tclean.fits", overwrite=True)
+    info = dict(casa="casatools/casatasks 6.7.0.31", simobserve_s=t_sim, tclean_s=t_clean, n_rows=n_rows,
+                sigma_vis_jy=sig_vis, rms_natural_jy_beam=rms_nat, clean_threshold_jy=thr, cell_arcsec=cell,
+                imsize=imsize, b_max_m=b_max, config=cfg, pwv_mm=1.262)
+    (wd / "casa.json").write_text(json.dumps(info, indent=1))
+    print(f"case {case}: simobserve {t_sim:.0f} s, tclean {t_clean:.0f} s, {n_rows} rows, sigma_vis {sig_vis * 1e3:.2f} mJy, "
+          f"natural RMS {rms_nat * 1e6:.1f} uJy/beam, beam ~{beam_arcsec:.3f}\"")
+
+
+# ------------------------------------------------------------------------------------- step 4
+def step_pack(case: str) -> None:
+    """Copy the products into tests/data/othercode/case_<X>/: CASA's noisy visibilities (vis.uvfits)
+    and tclean image (tclean.fits), Hyperion's sky model (sky.fits, Jy/pixel), Hyperion's midplane
+    temperatures (temperature.npz: the azimuthal mean of the two cells on the midplane, the
+    mass-weighted column mean, vs R, and the azimuthal means T(r, theta), rho_dust(r, theta)) and truth.json (every input and run setting, timings)."""
+    wd = case_dir(case)
+    dst = PACK / f"case_{case}"
+    dst.mkdir(parents=True, exist_ok=True)
+    d = np.load(wd / "inputs.npz")
+    h = np.load(wd / "hyperion.npz")
+    c = json.loads(str(d["case"]))
+    casa = json.loads((wd / "casa.json").read_text())
+    for f in ("vis.uvfits", "tclean.fits", "sky.fits"):
+        shutil.copy(wd / f, dst / f)
+    T = h["temperature"]  # (r, theta, phi), sgdisc's order, without Hyperion's empty first cell
+    rho = d["rho_dust"]
+    T = _fill_columns(T, _unreached(T, rho))  # the image was made with the same filling
+    tw = d["theta_walls"]
+    n_t = tw.size - 1
+    mid = [n_t // 2 - 1, n_t // 2]
+    r_c = np.sqrt(d["r_walls"][1:] * d["r_walls"][:-1])
+    w = rho * d["volumes"]
+    t_mid = T[:, mid, :].mean(axis=(1, 2))
+    t_col = (T * w).sum(axis=(1, 2)) / np.maximum(w.sum(axis=(1, 2)), 1e-300)
+    np.savez_compressed(dst / "temperature.npz", r_au=r_c / AU, t_midplane_k=t_mid, t_mass_weighted_k=t_col,
+                        r_walls_au=d["r_walls"] / AU, theta_walls=tw, t_r_theta_k=T.mean(axis=2),
+                        rho_dust_r_theta=rho.mean(axis=2))
+    truth = dict(case=case, mdot_msun_yr=c["mdot_msun_yr"], r_out_au=c["r_out_au"], m=c["m"], preset="physical",
+                 spiral=dict(a_au=13.5, b=0.38, amplitude="alpha"), incl_deg=0.0, pa_note="face-on: PA sets the spiral phase",
+                 dpc=c["dpc"], freq_ghz=c["freq_ghz"], heating=c["heating"], star=STAR,
+                 dust=dict(a_min_um=0.1, a_max_um=2000.0, q=3.5, dust_to_gas=0.01, table="sgdisc D03 astrosilicate Mie",
+                           mass_msun=float(d["mass_dust_g"]) / MSUN),
+                 grid=dict(n_r=int(d["r_walls"].size - 1), n_theta=int(n_t), n_phi=int(d["phi_walls"].size - 1)),
+                 l_acc_lsun=float(d["l_acc"]) / LSUN,
+                 hyperion=dict(version="0.9.11", n_photons_per_iteration=c["n_photons"], n_raytracing_dust=c["n_ray"],
+                               mrw=True, pda=False, max_iterations=int(c.get("n_iter", 10)), convergence="99th percentile, 2x abs, 1.02 rel",
+                               scattering_for_temperatures="isotropic, ksca (1 - g)",
+                               image="monochromatic ray tracing, absorption-only dust, 256 px",
+                               t_mc_s=float(h["t_mc_s"]), t_image_s=float(h["t_image_s"]),
+                               flux_jy=float(h["jy_per_pixel"].sum()),
+                               n_cells_unreached_filled=int(h["n_unreached_filled"]),
+                               n_cells_with_dust=int(h["n_cells_with_dust"])),
+                 casa=casa)
+    (dst / "truth.json").write_text(json.dumps(truth, indent=1))
+    sizes = {f.name: f.stat().st_size for f in dst.iterdir()}
+    print(f"case {case} -> {dst}: " + ", ".join(f"{k} {v / 1e6:.2f} MB" for k, v in sorted(sizes.items())))
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("step", choices=["inputs", "hyperion", "sky", "casa", "pack"])
+    ap.add_argument("--case", default="A", choices=sorted(CASES))
+    a = ap.parse_args()
+    globals()[f"step_{a.step}"](a.case)

@@ -1,0 +1,82 @@
+"""sgdisc.fit on data that sgdisc did not make (tests/data/othercode/PROVENANCE): a Q = 2 disc whose
+temperatures and image come from Hyperion (another Monte Carlo radiative-transfer code) and whose
+visibilities come from CASA simobserve, read as CASA's own UVFITS export.
+
+The full study (both heating cases, both presets, with and without the temperature nuisance) is
+experiments/othercode_fit.py; here the small case C runs one fit."""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+
+import jax
+import numpy as np
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+from sgdisc import constants as const  # noqa: E402
+from sgdisc import fit  # noqa: E402
+from sgdisc.rt import Star  # noqa: E402
+
+DATA = pathlib.Path(__file__).parent / "data" / "othercode"
+
+
+def _case(case):
+    d = DATA / f"case_{case}"
+    if not (d / "vis.uvfits").exists():
+        pytest.skip(f"othercode case {case} not packed")
+    return d, json.loads((d / "truth.json").read_text())
+
+
+def _problem(d, truth, free, preset="physical", n_sub=3):
+    data = fit.read_vis_data(d / "vis.uvfits")
+    st = truth["star"]
+    star = Star(rstar_cm=st["radius_rsun"] * const.R_SUN, teff_k=st["teff_k"], mstar_g=st["mass_msun"] * const.M_SUN)
+    r_max = 2.0 * truth["r_out_au"]
+    model = fit.ThinDiscModel.for_data(data, r_out_max_au=r_max, distance_pc=truth["dpc"],
+                                       mstar_msun=st["mass_msun"], preset=preset, star=star, n_sub=n_sub)
+    half = 0.25 * model.grid.npix * model.grid.pixel_arcsec
+    specs = {"r_out_au": {"hi": r_max}, "dx_arcsec": {"lo": -half, "hi": half}, "dy_arcsec": {"lo": -half, "hi": half}}
+    init = {"log_mdot": math.log10(truth["mdot_msun_yr"]) - 0.3, "r_out_au": 0.8 * truth["r_out_au"],
+            "incl_deg": 0.0, "pa_deg": 30.0}
+    return fit.FitProblem(model, data, free=tuple(free), init=init, specs=specs), data
+
+
+def test_casa_uvfits_of_the_hyperion_disc_reads_with_casa_noise():
+    """The CASA export reads as sgdisc visibilities: the frequency and row count of truth.json,
+    per-visibility sigma equal to CASA's SIGMA column (the radiometer noise of tsys-atm), and the
+    zero-spacing amplitude within the resolved-out fraction of Hyperion's total flux."""
+    d, truth = _case("C")
+    data = fit.read_vis_data(d / "vis.uvfits")
+    assert data.freq_ghz == pytest.approx(truth["freq_ghz"], rel=1e-6)
+    assert data.u.size == truth["casa"]["n_rows"]
+    # Stokes I sigma per part = sigma_pol / sqrt(2) for two polarisations of equal weight
+    assert np.median(data.sigma) == pytest.approx(truth["casa"]["sigma_vis_jy"] / math.sqrt(2), rel=0.02)
+    q = np.hypot(data.u, data.v)
+    short = q < np.quantile(q, 0.02)
+    amp0 = float(np.abs(np.mean(data.vis[short])))
+    assert 0.3 * truth["hyperion"]["flux_jy"] < amp0 < 1.05 * truth["hyperion"]["flux_jy"]
+
+
+def test_fit_to_hyperion_casa_data_recovers_r_out_and_says_the_fit_is_poor():
+    """The uv fit (physical preset, semi-analytic temperatures, m = 6 fixed, one start 0.3 dex and
+    20 % off) on case C: R_out within 10 % of the truth (measured -4 % in experiments/othercode_fit.py),
+    and the goodness of fit flags the model as unable to explain the data (measured chi^2/dof 1.30
+    for 31 200 data, z ~ 37): the temperature systematic (Hyperion's star-heated interior is
+    colder than the semi-analytic model) biases log Mdot by -0.7 dex with a Laplace error of
+    0.001 dex, and the fit must not pass that off as a good fit (docs/fit.md, "Data sgdisc did
+    not make")."""
+    d, truth = _case("C")
+    # the disc centre is the phase centre (simobserve of a sky model centred on CRVAL): dx, dy fixed
+    prob, data = _problem(d, truth, ("log_mdot", "r_out_au", "pa_deg"), n_sub=2)
+    res = fit.fit(prob, m_values=(int(truth["m"]),), n_starts=1, key=jax.random.PRNGKey(0), max_steps=100)
+    b = res.best
+    assert abs(b.params["r_out_au"] / truth["r_out_au"] - 1.0) < 0.10
+    assert not b.gof["acceptable"], b.gof
+    assert b.gof["chi2_reduced"] > 1.05
+    dlog = b.params["log_mdot"] - math.log10(truth["mdot_msun_yr"])
+    # the bias is the temperature systematic's, far outside the Laplace error (coverage fails here)
+    assert abs(dlog) > 10 * b.errors["log_mdot"]
