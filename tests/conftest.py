@@ -12,6 +12,15 @@ import pytest
 # float64 throughout the tests (sgdisc enables it on import too).
 jax.config.update("jax_enable_x64", True)
 
+# The default suite is mostly XLA compilation (~3/4 of its CPU seconds). Skipping LLVM's expensive
+# passes cuts compile time by ~15 % (tests/test_rt_mcrt.py: 125 -> 107 CPU s) without slowing the
+# Monte Carlo runs, and gives the same bits (checked on an mcrt run and a disc solve). Set before
+# the backend starts (nothing has run yet); the processes the tests start inherit it.
+# SGDISC_TEST_XLA_DEFAULTS=1 keeps XLA's own defaults.
+if os.environ.get("SGDISC_TEST_XLA_DEFAULTS", "") != "1" and "xla_llvm_disable_expensive_passes" not in os.environ.get(
+        "XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_llvm_disable_expensive_passes=true").strip()
+
 # One persistent XLA compilation cache per test session, shared with the processes the tests
 # start (scan workers, the resume subprocess, notebook kernels inherit the environment): they
 # load what this process compiled instead of compiling it again. A fresh directory each session

@@ -10,6 +10,12 @@ model error (pipeline.SEMI_ANALYTIC_SNR_REL_ERROR = 25 %; measured 14 % against 
 against max here) and the flux within 10 % (measured 4-5 %); the verdict (p >= 0.5) must agree
 wherever auto calls it robust. These compare temperature models through the oracle S/N, so the
 blind search (tests/test_blind.py, tests/test_pipeline.py) is switched off here.
+
+Cost: the Monte Carlo reference is ~45 s (140 pc) to ~85 s (50 pc) of CPU per scene, most of it the
+mcrt-2d run's draining tail on the thick disc, not the packet count (3e4 packets cost as much as
+1e5). The default run compares auto against the reference's numbers stored in MC_REFERENCE
+(measured with REFERENCE); the slow test recomputes the reference, compares auto against it, and
+checks that the stored numbers are still what the chain gives (so they cannot go stale unseen).
 """
 
 import functools
@@ -27,6 +33,12 @@ SCENES = [
      "scene": {"freq_ghz": [220.0], "distance_pc": 140.0, "array": "C40-6"}, "detect": {"blind": False}},
 ]
 REFERENCE = {"temperature": "mcrt-2d", "n_photons": 100_000}
+# pipeline.run(cfg, force=REFERENCE) on each scene (seed 0; measured 2026-12-20 at commit cc179b4)
+MC_REFERENCE = [
+    {"flux_model_jy": 1.8448, "snr_spiral": 47.271, "p_detect_spiral": 1.0},
+    {"flux_model_jy": 0.23532, "snr_spiral": 1.0060, "p_detect_spiral": 0.0},
+]
+IDS = ["50pc-C40-7", "140pc-C40-6"]
 
 
 @functools.cache
@@ -36,14 +48,8 @@ def _auto(i):
     return next(iter(s["observations"].values()))
 
 
-@pytest.mark.parametrize("i", range(len(SCENES)), ids=["50pc-C40-7", "140pc-C40-6"])
-def test_auto_verdict_agrees_with_the_monte_carlo_chain(i):
-    cfg = pipeline.validate_config(SCENES[i])
-    auto = _auto(i)
-    s_ref = pipeline.run(cfg, write=False, log=None, force=REFERENCE)
-    ref = next(iter(s_ref["observations"].values()))
-    ch = s_ref["fidelity"]["choices"]
-    assert ch["temperature"]["value"] == "mcrt-2d" and ch["imaging"]["value"] == "ray-trace"
+def _check_auto_against(auto, ref):
+    """auto's verdict, flux and S/N against a Monte Carlo reference (tolerances: module docstring)."""
     assert auto["verdict_robust"]
     assert (auto["p_detect_spiral"] >= 0.5) == (ref["p_detect_spiral"] >= 0.5)
     assert auto["flux_model_jy"] == pytest.approx(ref["flux_model_jy"], rel=0.10)
@@ -51,6 +57,30 @@ def test_auto_verdict_agrees_with_the_monte_carlo_chain(i):
         assert auto["snr_spiral"] == pytest.approx(ref["snr_spiral"], rel=pipeline.SEMI_ANALYTIC_SNR_REL_ERROR)
     else:
         assert auto["snr_spiral"] < 10 and auto["p_detect_spiral"] < 0.01
+
+
+@pytest.mark.parametrize("i", range(len(SCENES)), ids=IDS)
+def test_auto_verdict_agrees_with_the_stored_monte_carlo_reference(i):
+    """The default run's check: auto against MC_REFERENCE[i] (the slow test below keeps it current)."""
+    _check_auto_against(_auto(i), MC_REFERENCE[i])
+
+
+@pytest.mark.slow  # ~45-85 s of CPU per scene (the mcrt-2d reference); the default run keeps the test above
+@pytest.mark.parametrize("i", range(len(SCENES)), ids=IDS)
+def test_auto_verdict_agrees_with_the_monte_carlo_chain(i):
+    cfg = pipeline.validate_config(SCENES[i])
+    auto = _auto(i)
+    s_ref = pipeline.run(cfg, write=False, log=None, force=REFERENCE)
+    ref = next(iter(s_ref["observations"].values()))
+    ch = s_ref["fidelity"]["choices"]
+    assert ch["temperature"]["value"] == "mcrt-2d" and ch["imaging"]["value"] == "ray-trace"
+    _check_auto_against(auto, ref)
+    # the stored reference is still the chain's answer: same seed, so only a change of the chain
+    # moves it (flux to 2 %, the half-width of auto's 4-5 % margin; S/N to 5 % or 0.5 below 10)
+    st = MC_REFERENCE[i]
+    assert ref["flux_model_jy"] == pytest.approx(st["flux_model_jy"], rel=0.02)
+    assert ref["snr_spiral"] == pytest.approx(st["snr_spiral"], rel=0.05, abs=0.5)
+    assert (ref["p_detect_spiral"] >= 0.5) == (st["p_detect_spiral"] >= 0.5)
 
 
 @pytest.mark.slow  # ~5 min of CPU; the default run keeps test_max_forces_the_full_chain

@@ -75,12 +75,23 @@ def test_two_species(shell, silicate):
     assert np.max(np.abs(Tb / Ts - 1)) > 0.1  # the two species really differ (outer shells)
 
 
-def test_external_field_gives_t_ext(shell, silicate):
-    """An isotropic blackbody field J = B(T_ext) heats optically thin dust to exactly T_ext."""
-    g, rho = shell
-    r = run_mcrt(g, rho * 1e-3, silicate, None, 30_000, seed=5, t_ext=100.0, config=CFG)
-    T = r.temperature[0, :, 0, 0]
-    err = r.t_error[0, :, 0, 0]
+@pytest.fixture(scope="module")
+def ext_grid():
+    """20 radii x 8 theta cells, 1-100 au, rho = 1e-25 (r/au)^-2 (optically thin, tau ~ 1e-7): the
+    external-field tests share it (and so one compiled program)."""
+    g = SphericalGrid(np.geomspace(1 * const.AU, 100 * const.AU, 21), np.linspace(0, np.pi, 9), np.array([0, 2 * np.pi]))
+    rho = (1e-25 * (g.r_centres / const.AU) ** -2)[None, :, None, None] * np.ones((1,) + g.shape)
+    return g, rho
+
+
+def test_external_field_gives_t_ext(ext_grid, silicate):
+    """An isotropic blackbody field J = B(T_ext) heats optically thin dust to exactly T_ext
+    (on the noise test's 20 x 8 cells: its compile is shared; 4 sigma + 0.5 K per cell over 160
+    cells, and the inverse-variance mean within 0.5 %)."""
+    g, rho = ext_grid
+    r = run_mcrt(g, rho, silicate, None, 30_000, seed=5, t_ext=100.0, config=CFG)
+    T = r.temperature[0].ravel()
+    err = r.t_error[0].ravel()
     assert np.all(np.abs(T - 100.0) < 4 * err + 0.5)
     # inverse-variance mean over all shells: within 0.5 %
     w = 1 / err**2
@@ -106,12 +117,11 @@ def test_internal_heat_source(shell, silicate):
     assert r.temperature[0, 10, 0, 0] < 0.5 * r.temperature[0, 15, 0, 0]
 
 
-def test_noise_scaling_and_determinism(silicate):
+def test_noise_scaling_and_determinism(ext_grid, silicate):
     """Seed-to-seed scatter and the sub-batch error estimate fall as N^-1/2 (log-log slope
     -0.5 +- 0.1), in an isotropic external field (noise from ray geometry only); same seed,
     same bits."""
-    g = SphericalGrid(np.geomspace(1 * const.AU, 100 * const.AU, 21), np.linspace(0, np.pi, 9), np.array([0, 2 * np.pi]))
-    rho = (1e-25 * (g.r_centres / const.AU) ** -2)[None, :, None, None] * np.ones((1,) + g.shape)
+    g, rho = ext_grid
     Ns = np.array([2_000, 8_000, 32_000])
     scatter, est = [], []
     for N in Ns:
@@ -137,7 +147,8 @@ def test_noise_scaling_and_determinism(silicate):
 
 def test_unrolled_default_gives_the_same_bits(silicate):
     """The default config (unrolled crossing sub-steps) and the tests' CFG (rolled) are the same
-    computation: bit-identical temperatures."""
+    computation: bit-identical temperatures (on this grid; on the thick RADMC-3D reference disc
+    1.6 % of the cells differ by round-off, <= 5e-14 relative)."""
     g = SphericalGrid(np.geomspace(1 * const.AU, 100 * const.AU, 11), np.linspace(0, np.pi, 5), np.array([0, 2 * np.pi]))
     rho = (1e-20 * (g.r_centres / const.AU) ** -2)[None, :, None, None] * np.ones((1,) + g.shape)
     a = run_mcrt(g, rho, silicate, STAR, 3_000, seed=5, config=CFG)
@@ -235,15 +246,17 @@ def test_very_thick_disc_bounded(ref_disc, silicate):
     assert np.all(np.isfinite(r.temperature)) and np.all(r.temperature >= 0)
 
 
-def test_empty_cavity_and_empty_grid(silicate):
-    """A star inside an empty cavity; empty cells carry no energy and produce no NaN."""
-    g = SphericalGrid(np.geomspace(0.5 * const.AU, 50 * const.AU, 11), np.linspace(0, np.pi / 2, 5),
-                      np.array([0, 2 * np.pi]), mirror=True)
-    rho = np.zeros((1,) + g.shape)
-    rho[0, 4:, 2:] = 1e-18
+def test_empty_cavity_and_empty_grid(ref_disc, silicate):
+    """A star inside an empty cavity; empty cells carry no energy and produce no NaN. On the
+    reference disc's grid (its compiled program is shared with the tests below): the inner 4 radii
+    and the 2 polar-most theta cells emptied."""
+    g, rho, _, _ = ref_disc
+    rho = rho.copy()
+    rho[0, :4] = 0.0
+    rho[0, :, :2] = 0.0
     r = run_mcrt(g, rho, silicate, STAR, 2_000, seed=4, config=CFG)
     assert np.all(np.isfinite(r.temperature)) and r.energy_error < 1e-3
-    assert np.all(r.e_abs[0, :4] == 0)
+    assert np.all(r.e_abs[0, :4] == 0) and np.all(r.e_abs[0, :, :2] == 0) and r.e_abs.sum() > 0
     z = run_mcrt(g, np.zeros_like(rho), silicate, STAR, 1_000, seed=4, config=CFG)
     assert z.n_escaped == 1_000 and np.all(np.isfinite(z.temperature))
 

@@ -14,6 +14,10 @@ from sgdisc.disc import DiscProfile, _PROFILE_FIELDS, _PROFILE_SCALARS
 from sgdisc.grid import SphericalGrid
 
 REF = pathlib.Path(__file__).parent / "data" / "radmc3d"
+# rolled crossing sub-steps: less compile time than the default config, the same computation
+# (bit-identical in tests/test_rt_mcrt.py::test_unrolled_default_gives_the_same_bits; on thick discs
+# equal to round-off, <= 5e-14 relative)
+CFG = rt.MCConfig(n_lanes=1024, unroll_cross=False)
 
 
 def _profile(T0=300.0, q=0.5, n=64):
@@ -65,7 +69,7 @@ def test_mcrt_2d_equals_3d_on_axisymmetric_density(grid):
     silicate = rio.read_dustkappa(REF / "dustkappa_silicate.inp")
     star = rt.Star(2 * const.R_SUN, 4000.0)
     rho = np.full((1,) + grid.shape, 1e-21)
-    cfg = rt.MCConfig(n_lanes=1024)
+    cfg = CFG
     t2 = rt.dust_temperature("mcrt-2d", grid, rho=rho, opacities=silicate, star=star, n_packets=20_000, seed=1, config=cfg)
     t3 = rt.dust_temperature("mcrt-3d", grid, rho=rho, opacities=silicate, star=star, n_packets=20_000, seed=2, config=cfg)
     assert t2.temperature.shape == t3.temperature.shape == (1,) + grid.shape
@@ -100,7 +104,7 @@ def test_mcrt_3d_hybrid_averages_energy_over_phi(grid):
     star = rt.Star(2 * const.R_SUN, 4000.0)
     phi = 0.5 * (grid.phi_walls[1:] + grid.phi_walls[:-1])
     rho = np.broadcast_to(1e-21 * (1 + 0.8 * np.cos(2 * phi)), grid.shape)[None].copy()  # non-axisymmetric, thin
-    cfg = rt.MCConfig(n_lanes=1024)
+    cfg = CFG
     kw = dict(rho=rho, opacities=silicate, star=star, n_packets=10_000, seed=3, config=cfg, diffusion=True)
     hyb = rt.dust_temperature("mcrt-3d", grid, **kw)
     bare = rt.dust_temperature("mcrt-3d", grid, ring_energy=False, **kw)
@@ -114,21 +118,18 @@ def test_mcrt_3d_hybrid_averages_energy_over_phi(grid):
     assert hyb.parts.shape == (4,) + T.shape and np.all(hyb.parts[..., 1:] == hyb.parts[..., :1])
 
 
-def test_mcrt_3d_hybrid_equals_2d_on_an_axisymmetric_thick_disc(grid):
-    """On an axisymmetric density the hybrid's ring-averaged energy is the 2D run's estimator with
-    the packets binned in phi, so the two agree within MC noise, thick interior and fill-in included
-    (Fig. 6.8a disc without its spiral, star + accretion heating, tau_all = 3). Noise: the part-run
-    scatter (3 degrees of freedom, Student-t: median |t| = 0.77); bound 1.5, and median |dT|/T < 3 %."""
+def _hybrid_vs_2d_thick(grid, dust_scale, n_packets, rel_bound):
+    """mcrt-2d vs the mcrt-3d hybrid on the axisymmetric Fig. 6.8a disc (dust density x dust_scale)."""
     import dataclasses
 
     prof = sgdisc.solve_disc(2.8e-7, 100.0, n_radii=64)
     axi = dataclasses.replace(structure.make_spiral_params(m=2), amplitude="fixed_beta", beta_fixed=float("inf"))
     m = structure.build_disc_model(prof, grid, spiral=axi, dust=_dust.make_dust_params(n_dust=1))
-    rho = np.asarray(m.rho_dust)
+    rho = np.asarray(m.rho_dust) * dust_scale
     assert np.all(rho[..., 1:] == rho[..., :1])
     kw = dict(rho=rho, opacities=rio.read_dustkappa(REF / "dustkappa_silicate.inp"), star=rt.paper_star(),
-              profile=prof, rho_gas=m.rho_gas, accretion_heating=True, n_packets=20_000,
-              config=rt.MCConfig(n_lanes=1024), diffusion=True, tau_all=3.0)
+              profile=prof, rho_gas=m.rho_gas, accretion_heating=True, n_packets=n_packets,
+              config=CFG, diffusion=True, tau_all=3.0)
     t2 = rt.dust_temperature("mcrt-2d", grid, seed=1, **kw)
     t3 = rt.dust_temperature("mcrt-3d", grid, seed=2, **kw)
     assert t3.diffusion.n_filled > 0
@@ -136,7 +137,26 @@ def test_mcrt_3d_hybrid_equals_2d_on_an_axisymmetric_thick_disc(grid):
     T2, T3 = t2.temperature[0, ..., 0], t3.temperature[0, ..., 0]
     err = np.hypot(t2.parts[:, 0, ..., 0].std(0, ddof=1), t3.parts[:, 0, ..., 0].std(0, ddof=1)) / 2
     assert np.median(np.abs(T3 - T2) / np.maximum(err, 1e-3)) < 1.5
-    assert np.median(np.abs(T3 / T2 - 1)) < 0.03
+    assert np.median(np.abs(T3 / T2 - 1)) < rel_bound
+
+
+@pytest.mark.slow  # ~80 s of CPU (the 3D run's draining tail in the thick interior); default: the test below
+def test_mcrt_3d_hybrid_equals_2d_on_an_axisymmetric_thick_disc(grid):
+    """On an axisymmetric density the hybrid's ring-averaged energy is the 2D run's estimator with
+    the packets binned in phi, so the two agree within MC noise, thick interior and fill-in included
+    (Fig. 6.8a disc without its spiral, star + accretion heating, tau_all = 3). Noise: the part-run
+    scatter (3 degrees of freedom, Student-t: median |t| = 0.77); bound 1.5, and median |dT|/T < 3 %
+    (measured 0.83 and 1.3 %)."""
+    _hybrid_vs_2d_thick(grid, 1.0, 20_000, 0.03)
+
+
+def test_mcrt_3d_hybrid_equals_2d_on_a_less_thick_disc(grid):
+    """The default run's version of the test above (~10 s instead of ~80 s): the same disc with a
+    tenth of the dust (tau 10x lower, still 11 filled cells per phi slice: the fill-in and its
+    2D/3D mask equality are exercised) and 5000 packets. The |t| bound (1.5) is normalised by the
+    part-run noise and stays; the median |dT|/T bound scales with the noise, N^-1/2: 3 % at 2e4
+    packets -> 6 % at 5e3, taken as 5 % (measured: median |t| 0.60, median |dT|/T 1.6 %)."""
+    _hybrid_vs_2d_thick(grid, 0.1, 5_000, 0.05)
 
 
 # --------------------------------------------------------------------------------------------
@@ -226,7 +246,7 @@ def test_mc_heat_only_slab_matches_grey_diffusion():
     q = 2 * const.SIGMA_SB * teff**4 / sigma_col  # erg g^-1 s^-1
     heat = q[:, None, None] * rho * grid.volumes * grid.hemisphere_factor
     res = rt.run_mcrt(grid, rho[None], opac, None, 20_000, seed=3, heat_source=heat, scattering_mode=0,
-                      config=rt.MCConfig(n_lanes=1024))
+                      config=CFG)
     assert res.l_emitted == pytest.approx(heat.sum(), rel=1e-12)
     assert res.n_killed == 0 and res.energy_error < 1e-10
     psi = np.pi / 2 - grid.theta_centres
@@ -359,8 +379,10 @@ def test_dust_temperature_accretion_heating_path(grid):
     q_gas = sources.accretion_heat_source(grid, prof, m.rho_gas)
     q_fallback = rtt.mc_heat_source(grid, prof, m.rho_dust)  # axisymmetric gas, shared out ∝ dust
     assert q_fallback.sum() == pytest.approx(q_gas.sum(), rel=1e-3)
-    cfg = rt.MCConfig(n_lanes=1024)
-    res = rt.dust_temperature("mcrt-2d", grid, rho=m.rho_dust, opacities=silicate, star=star, profile=prof,
+    cfg = CFG
+    # a tenth of the dust in the MC run: the bookkeeping checked here does not depend on the optical
+    # depth, and the thick interior's draining tail cost ~15 s (the heating still follows rho_gas)
+    res = rt.dust_temperature("mcrt-2d", grid, rho=0.1 * m.rho_dust, opacities=silicate, star=star, profile=prof,
                               rho_gas=m.rho_gas, accretion_heating=True, n_packets=4096, seed=1, config=cfg)
     L_star = sources.star_luminosity(star, rt.make_dust_tables(silicate))[0]
     assert res.mc.l_emitted == pytest.approx(L_star + q_gas.sum(), rel=1e-10)
