@@ -184,10 +184,19 @@ def embed_centred(image, n_out: int):
     return jnp.zeros((n_out, n_out), img.dtype).at[off:off + n, off:off + n].set(img)
 
 
-def spiral_signal(sky, geom_sky: DiscGeometry, beam: Beam, pixel_arcsec: float, primary_beam=None, n_out=None):
+def spiral_signal(sky, geom_sky: DiscGeometry, beam: Beam, pixel_arcsec: float, primary_beam=None, n_out=None,
+                  spiral_free=None):
     """Noise-free observed spiral: s = B * [PB (x - <x>_phi)] in Jy/beam, from a sky image x in
     Jy/pixel (the azimuthal average taken before the beam, so that an elliptical beam acting on an
-    axisymmetric disc does not count as a spiral). ``n_out``: the observed image's size."""
+    axisymmetric disc does not count as a spiral). ``n_out``: the observed image's size.
+
+    ``spiral_free``: the same scene without its spiral (A = 0), on the same pixels: then
+    s = B * [PB ((x - x_0) - <x - x_0>_phi)], i.e. x - <x> with the spiral-free disc's own
+    non-axisymmetric part x_0 - <x_0> (pixel sampling of a sharp edge, an inclined thick disc's
+    near/far-side asymmetry) left out: an axisymmetric disc gives s = 0 exactly. This is the
+    spiral signal of both ``sgdisc.pipeline.run`` and ``sgdisc.detect_map`` (docs/detect.md)."""
+    if spiral_free is not None:
+        sky = jnp.asarray(sky) - jnp.asarray(spiral_free)
     d = nonaxisymmetric(sky, geom_sky)
     if primary_beam is not None:
         d = d * jnp.asarray(primary_beam)

@@ -24,9 +24,12 @@ sub-pixel radii are the same for every disc of a scene). Sigma(R, phi) = Sigma(R
 It agrees with ``thin.thin_disc_image`` on the same sub-pixels to 1e-7 in flux and in every pixel
 (tests/test_detect_map.py) at about a tenth of the cost.
 
-The spiral signal is eq. (1) of docs/detect.md evaluated without the sampling leak of the
-axisymmetric disc (``exact_axi``): the A = 0 image, rendered on the same sub-pixels, is subtracted
-before the azimuthal average, so an axisymmetric disc gives S/N_spiral = 0 on any grid.
+The intensity is rt.thin's one definition (``thin.midplane_planck`` for B_nu(T(R)) on the table,
+``thin.formal_solution`` for I_nu); only Sigma, A and B_nu are read from tables (per-sub-pixel
+``thin_disc_intensity`` costs ~2x the batch time). The spiral signal is eq. (1) of docs/detect.md
+with the exact spiral-free image (``exact_axi``; ``detect.spiral_signal(..., spiral_free=)``, as in
+pipeline.run): the A = 0 image, rendered on the same sub-pixels, is subtracted before the azimuthal
+average, so an axisymmetric disc gives S/N_spiral = 0 on any grid.
 
 Flags per disc: ``fragments`` (alpha_grav > alpha_crit somewhere inside R_out; Hall et al. 2016
 Fig. 6.5's boundary), and ``spiral_erased``: the irradiation-dominated radii (T_irr > the
@@ -52,6 +55,7 @@ from . import constants as const
 from . import detect
 from .blackbody import planck_nu
 from .config import pwv_for
+from .rt.thin import formal_solution
 
 __all__ = ["MapScene", "make_map_scene", "map_grid", "scene_pixel", "field_for", "MIN_SUB_PER_RADIUS", "detect_batch", "npix_for", "NPIX_LADDER", "ERASED_MASS_FRACTION",
            "QUANTITIES", "sky_images"]
@@ -199,13 +203,12 @@ def make_map_scene(freq_ghz: float, distance_pc: float, r_field_au: float = 200.
 # ------------------------------------------------------------------------ per-disc kernels
 def _radial_tables(profile, R_t, nu_hz, kappa_fdg, t_irr, star, amplitude):
     """Sigma(R) kappa f_dg [cm^-1 * cm = optical depth face-on], A(R), B_nu(T(R)) on the table."""
-    from .rt.temperature import semi_analytic_midplane
+    from .rt.thin import midplane_planck
     from .structure import SpiralParams, profile_at, spiral_amplitude_at
 
     loc = profile_at(profile, R_t)
     A, _ = spiral_amplitude_at(loc, SpiralParams(amplitude=amplitude))
-    T = semi_analytic_midplane(profile, R_t, t_irr, star)
-    B = planck_nu(nu_hz, jnp.maximum(T, 1e-3))
+    B = midplane_planck(profile, R_t, nu_hz, t_irr=t_irr, star=star)
     return loc["sigma"] * kappa_fdg, A, jnp.where(loc["sigma"] > 0, B, 0.0)
 
 
@@ -233,7 +236,7 @@ def _sky_image(consts, profile, m, a_cm, b, t_irr, kappa_fdg, *, nu_hz, star, am
     pattern = jnp.cos(m * ((lnR - jnp.log(a_cm)) / b - phi))  # Hall et al. 2016 Eq. 9-10
     tau0 = jnp.where(inside, lerp(tau_t), 0.0) / cos_i
     Bs = lerp(B_t)
-    inten = Bs * (-jnp.expm1(-tau0 * (1.0 + lerp(A_t) * pattern)))
+    inten = formal_solution(Bs, tau0 * (1.0 + lerp(A_t) * pattern))  # rt.thin's I_nu, one definition
     pix = lambda a: a.reshape(npix, n_sub, npix, n_sub).mean(axis=(1, 3)) * omega_pix / const.JY  # noqa: E731
     img = pix(inten)
     if f_star is not None:  # star at the centre, a pixel corner for even npix: 1/4 in each of 4 pixels
@@ -241,7 +244,10 @@ def _sky_image(consts, profile, m, a_cm, b, t_irr, kappa_fdg, *, nu_hz, star, am
         img = img.at[c - 1:c + 1, c - 1:c + 1].add(0.25 * f_star)
     if not with_axi:
         return img
-    return img, pix(Bs * (-jnp.expm1(-tau0)))
+    img_axi = pix(formal_solution(Bs, tau0))  # the same disc with A = 0, on the same sub-pixels
+    if f_star is not None:  # the spiral-free scene holds the star too (pipeline.run's spiral-free image does)
+        img_axi = img_axi.at[c - 1:c + 1, c - 1:c + 1].add(0.25 * f_star)
+    return img, img_axi
 
 
 def _kernel(scene: MapScene, star, amplitude, exact_axi=True):
@@ -271,7 +277,7 @@ def _kernel(scene: MapScene, star, amplitude, exact_axi=True):
         # the spiral signal of the pipeline's eq. (1) without the sub-pixel sampling's leak of the
         # axisymmetric disc: x - <x> = (x - x_axi) - <x - x_axi> + (x_axi - <x_axi>), and the last
         # term (pixels at one radius average different sub-pixel radii) is dropped
-        s = detect.spiral_signal(sky - sky_axi if exact_axi else sky, geom_t, beam, pix, pb)
+        s = detect.spiral_signal(sky, geom_t, beam, pix, pb, spiral_free=sky_axi if exact_axi else None)
         snr = detect.matched_filter_snr(s, P)
         noisy, clean = observer(sky, key)
         return {"snr_spiral": snr, "peak_snr": jnp.max(clean) / rms, "flux_model_jy": jnp.sum(sky),
@@ -365,8 +371,8 @@ def detect_batch(scene: MapScene, mdot_msun_yr, r_out_au, t_irr_k=0.0, *, mstar_
     fold_in(PRNGKey(seed), 0), as pipeline.run's first frequency. ``arm_check``: the paper-like
     check on the noisy image (numpy, per disc). ``profile``: an already solved batched profile.
     ``exact_axi``: subtract the axisymmetric (A = 0) image, rendered on the same sub-pixels,
-    before the azimuthal average (removes the sampling leak; False: detect.spiral_signal of the
-    image itself, as pipeline.run).
+    before the azimuthal average (removes the sampling leak; pipeline.run does the same, so the two
+    agree: tests/test_detect_paths.py; False: eq. (1) of the image itself, without it).
     Returns QUANTITIES plus ``status`` (0 ok, 1 no disc)."""
     from .disc import solve_disc_cgs
 

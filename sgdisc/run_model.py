@@ -76,8 +76,8 @@ class TemperatureStage:
 @dataclasses.dataclass(frozen=True)
 class SkyImages:
     """Sky images (n_freq, npix, npix) [Jy/pixel] on one camera; ``images_axi``: the same disc without
-    its spiral (inclined ray-traced discs), ``mc_noise``: the scaled MC part deviations
-    (fidelity.mc_image_noise; MC temperatures only); ``temperature``: the final temperature stage
+    its spiral (A = 0) on the same camera, the spiral signal's ``spiral_free`` image; ``mc_noise``: the
+    scaled MC part deviations (fidelity.mc_image_noise; MC temperatures only); ``temperature``: the final temperature stage
     (auto may have rerun it with more packets)."""
 
     images: np.ndarray
@@ -203,6 +203,11 @@ def temperature_stage(cfg, disc: DiscResult, struct: StructureResult, fid: dict)
                             time.perf_counter() - t0)
 
 
+def _spiral_free(spiral):
+    """The spiral parameters with amplitude A = 0 (beta -> inf): the spiral-free disc."""
+    return dataclasses.replace(spiral, amplitude="fixed_beta", beta_fixed=float("inf"))
+
+
 def images_stage(cfg, disc: DiscResult, scn: SceneSetup, struct: StructureResult, temp: TemperatureStage,
                  fid: dict, force=None, log=None) -> SkyImages:
     """5. Sky images, one camera for all frequencies: the thin-disc formal solution (sgdisc.rt.thin)
@@ -221,11 +226,16 @@ def images_stage(cfg, disc: DiscResult, scn: SceneSetup, struct: StructureResult
         from .rt import thin
 
         pgrid = thin.PixelGrid(npix, pix, THIN_N_SUB)
-        imgs = np.asarray(thin.thin_disc_image(
-            disc.profile, struct.spiral, freqs, pgrid, distance_pc=s["distance_pc"], incl_deg=s["inclination_deg"],
-            pa_deg=s["pa_deg"], a_max_cm=cfg["dust"]["a_max_um"] * 1e-4, dust_to_gas=struct.dust.dust_to_gas,
-            t_irr=cfg["disc"]["t_irr_k"], star=star))
-        return SkyImages(imgs, None, None, pix, npix, npix * npix * THIN_N_SUB ** 2, temp, time.perf_counter() - t0)
+
+        def thin_render(spiral):
+            return np.asarray(thin.thin_disc_image(
+                disc.profile, spiral, freqs, pgrid, distance_pc=s["distance_pc"], incl_deg=s["inclination_deg"],
+                pa_deg=s["pa_deg"], a_max_cm=cfg["dust"]["a_max_um"] * 1e-4, dust_to_gas=struct.dust.dust_to_gas,
+                t_irr=cfg["disc"]["t_irr_k"], star=star))
+
+        imgs, imgs_axi = thin_render(struct.spiral), thin_render(_spiral_free(struct.spiral))
+        return SkyImages(imgs, imgs_axi, None, pix, npix, npix * npix * THIN_N_SUB ** 2, temp,
+                         time.perf_counter() - t0)
     cam = rt.make_camera(model.grid, npix, pixel_arcsec=pix, distance_pc=s["distance_pc"],
                          incl_deg=s["inclination_deg"], pa_deg=s["pa_deg"])
 
@@ -233,11 +243,10 @@ def images_stage(cfg, disc: DiscResult, scn: SceneSetup, struct: StructureResult
         return np.asarray(rt.render_image(cam, rho, temperature, temp.opacities, freq_ghz=freqs, star=star))
 
     imgs = render(model.rho_dust, temp.temperature)
-    if s["inclination_deg"] > 0:  # the same disc without its spiral, for the spiral signal
-        # (an inclined thick disc's near/far-side asymmetry is not a spiral; see docs/detect.md)
-        axi = structure.build_disc_model(disc.profile, model.grid, spiral=dataclasses.replace(
-            struct.spiral, amplitude="fixed_beta", beta_fixed=float("inf")), dust=struct.dust)
-        imgs_axi = render(axi.rho_dust, temp.temperature)
+    # the same disc without its spiral, for the spiral signal (detect.spiral_signal's spiral_free:
+    # neither an inclined thick disc's near/far-side asymmetry nor pixel sampling is a spiral)
+    axi = structure.build_disc_model(disc.profile, model.grid, spiral=_spiral_free(struct.spiral), dust=struct.dust)
+    imgs_axi = render(axi.rho_dust, temp.temperature)
     if temp.result.mc is not None:  # Monte Carlo noise in the image, in units of the scene's noise
         def noise(T):
             return fidelity.mc_image_noise(cam, model.rho_dust, T.parts, temp.opacities, freqs, scn.beams, scn.rms,

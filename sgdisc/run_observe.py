@@ -104,7 +104,7 @@ def verdict_line(res) -> str:
             f"{res.n_null} null)")
 
 
-def _spiral_measures(spiral_sky, obs, obs0, mc_noise, k, geom_sky, pix, npix, f, s, r_edge_au):
+def _spiral_measures(sky_img, sky_free, obs, obs0, mc_noise, k, geom_sky, pix, npix, f, s, r_edge_au):
     """S/N_spiral (MC-debiased where the temperature is Monte Carlo), the arm check on the noisy and
     the noise-free image, and the axisymmetric detection (docs/detect.md sections 1, 2 and 4)."""
     from . import detect
@@ -113,7 +113,8 @@ def _spiral_measures(spiral_sky, obs, obs0, mc_noise, k, geom_sky, pix, npix, f,
 
     n_out = obs.image.shape[0]
     pb = uvm.primary_beam((npix, npix), pix, f)
-    sig_img = np.asarray(detect.spiral_signal(spiral_sky, geom_sky, obs.beam, pix, pb, n_out=n_out))
+    sig_img = np.asarray(detect.spiral_signal(sky_img, geom_sky, obs.beam, pix, pb, n_out=n_out,
+                                              spiral_free=sky_free))
     P = detect.beam_noise_power((n_out, n_out), obs.beam, pix, obs.rms_jy_beam)
     snr = float(detect.matched_filter_snr(sig_img, P))
     snr_raw = snr
@@ -153,9 +154,9 @@ def observe_frequency(cfg, k: int, f: float, scn, sky_imgs, r_edge_au: float, ca
     obs0 = observe(sky, scn.scenes[f], kf, mode=obs.mode, add_noise=False)
     t_obs = time.perf_counter() - t0
     t0 = time.perf_counter()
-    spiral_sky = sky.image if imgs_axi is None else imgs[k] - imgs_axi[k]
-    snr, snr_raw, chk, chk0, axi = _spiral_measures(spiral_sky, obs, obs0, sky_imgs.mc_noise, k, geom_sky, pix,
-                                                    npix, f, s, r_edge_au)
+    sky_free = None if imgs_axi is None else imgs_axi[k]  # the spiral-free sky (detect.spiral_signal)
+    snr, snr_raw, chk, chk0, axi = _spiral_measures(imgs[k], sky_free, obs, obs0, sky_imgs.mc_noise, k, geom_sky,
+                                                    pix, npix, f, s, r_edge_au)
     cal = cals[obs.mode]
     p_det = float(cal.probability(snr, f)) if cal is not None else None
     model_err = SEMI_ANALYTIC_SNR_REL_ERROR if sky_imgs.temperature.model == "semi-analytic" else 0.0

@@ -49,15 +49,16 @@ def test_table_image_matches_thin_disc_image(incl, pa):
 
 
 def test_reproduces_pipeline_run_on_its_grid(tiny_run):
-    # same pixels, sub-samples and spiral statistic as pipeline.run's thin-image beam-mode path:
-    # S/N_spiral, peak/sigma, flux and RMS agree (measured: 3e-5, 1e-7, 1e-6, 0)
+    # same pixels, sub-samples and spiral statistic (detect.spiral_signal with the exact spiral-free
+    # image, on both paths) as pipeline.run's thin-image beam-mode path: S/N_spiral, peak/sigma,
+    # flux and RMS agree (measured: 5e-7 (3e-5 when pipeline.run had no spiral-free image), 1e-7, 1e-6, 0)
     o, im = tiny_run["observations"]["345GHz"], tiny_run["image"]
     assert im["method"] == "thin" and o["mode"] == "beam"
     sc = dm.make_map_scene(345.0, 50.0, 30.0, pixel_arcsec=im["pixel_arcsec"], npix=im["npix"],
                            n_sub=pipeline.THIN_N_SUB, **KW)
-    r = dm.detect_batch(sc, 1e-7, 30.0, m=4, star=STAR, seeds=[1], exact_axi=False)
+    r = dm.detect_batch(sc, 1e-7, 30.0, m=4, star=STAR, seeds=[1])
     assert r["status"][0] == 0
-    assert r["snr_spiral"][0] == pytest.approx(o["snr_spiral"], rel=1e-3)
+    assert r["snr_spiral"][0] == pytest.approx(o["snr_spiral"], rel=1e-5)
     assert r["peak_snr"][0] == pytest.approx(o["peak_snr"], rel=1e-4)
     assert r["flux_model_jy"][0] == pytest.approx(o["flux_model_jy"], rel=1e-4)
     assert r["rms_jy_beam"][0] == pytest.approx(o["rms_jy_beam"], rel=1e-12)

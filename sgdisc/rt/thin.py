@@ -33,7 +33,8 @@ from ..disc import DiscProfile
 from ..structure import SpiralParams, surface_density
 from .sources import Star
 
-__all__ = ["PixelGrid", "thin_disc_image", "thin_disc_intensity", "dust_kappa_abs", "sky_to_disc"]
+__all__ = ["PixelGrid", "thin_disc_image", "thin_disc_intensity", "dust_kappa_abs", "sky_to_disc", "midplane_planck",
+           "formal_solution"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,18 +98,36 @@ def thin_disc_intensity(profile: DiscProfile, spiral: SpiralParams, nu_hz, R, ph
     the model itself; the fit's temperature nuisance otherwise). ``t_table`` = (R_cm, T_K) arrays:
     T(R) log-log interpolated from that table instead (e.g. a Monte Carlo temperature; end values
     beyond it), times t_scale."""
+    sig = surface_density(profile, R, phi, spiral)
+    nu = jnp.reshape(jnp.asarray(nu_hz), (-1,) + (1,) * R.ndim)
+    tau = jnp.reshape(kappa, nu.shape) * dust_to_gas * sig[None] / cos_i
+    B = midplane_planck(profile, R, nu, t_irr=t_irr, star=star, t_scale=t_scale, t_table=t_table)
+    return jnp.where(sig[None] > 0, formal_solution(B, tau), 0.0)
+
+
+def midplane_planck(profile: DiscProfile, R, nu_hz, *, t_irr=0.0, star: Star | None = None, t_scale=1.0,
+                    t_table=None):
+    """B_nu(T(R)) [erg s^-1 cm^-2 Hz^-1 sr^-1] of the thin disc's midplane at radii R [cm]; nu_hz
+    broadcasts against R. T(R) = t_scale x ``temperature.semi_analytic_midplane(profile, R, t_irr,
+    star)``, or with ``t_table`` = (R_cm, T_K) log-log interpolated from that table (end values
+    beyond it), times t_scale; floored at 1e-3 K. The one definition of the thin disc's source
+    function, shared by :func:`thin_disc_intensity` and the radial tables of ``sgdisc.detect_map``."""
     from .temperature import semi_analytic_midplane
 
-    sig = surface_density(profile, R, phi, spiral)
     if t_table is None:
         T = t_scale * semi_analytic_midplane(profile, R, t_irr, star)
     else:
         r_t, T_t = (jnp.asarray(x, jnp.float64) for x in t_table)
         T = t_scale * jnp.exp(jnp.interp(jnp.log(jnp.maximum(R, r_t[0])), jnp.log(r_t), jnp.log(T_t)))
-    nu = jnp.reshape(jnp.asarray(nu_hz), (-1,) + (1,) * R.ndim)
-    tau = jnp.reshape(kappa, nu.shape) * dust_to_gas * sig[None] / cos_i
-    B = planck_nu(nu, jnp.maximum(T, 1e-3)[None])
-    return jnp.where(sig[None] > 0, B * (-jnp.expm1(-tau)), 0.0)
+    return planck_nu(nu_hz, jnp.maximum(T, 1e-3))
+
+
+def formal_solution(b_nu, tau_los):
+    """I_nu = B_nu [1 - exp(-tau_los)] (written with expm1, accurate for tau << 1): the formal
+    solution through an isothermal slab of line-of-sight optical depth tau_los = tau_face-on / cos i
+    (Rybicki & Lightman 1979 Eq. 1.30). The one definition of the thin-disc intensity, shared by
+    :func:`thin_disc_intensity` and ``sgdisc.detect_map``'s tabulated images."""
+    return b_nu * (-jnp.expm1(-tau_los))
 
 
 def thin_disc_image(profile: DiscProfile, spiral: SpiralParams, freq_ghz, pixels: PixelGrid, *, distance_pc,
