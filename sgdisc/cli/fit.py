@@ -36,6 +36,12 @@ FIT_KEYS = ("free", "m", "n_starts", "solver", "max_steps", "hessian", "seed", "
             "r_out_max_au", "star", "bounds", "n_radii", "image_rms_jy_beam", "image_noise")
 
 
+# what experiments/othercode_fit.py measured on data made by other codes (docs/fit.md)
+SYSTEMATICS_NOTE = ("On data from other codes (Hyperion + CASA) the temperature model and the preset shifted log Mdot "
+                    "by 0.1-1.0 dex while R_out stayed within 10 %: quote log Mdot with that systematic "
+                    "(docs/fit.md, 'Data sgdisc did not make').")
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("fit", help="fit the self-gravitating disc model to an observed image or visibilities")
     p.add_argument("obs", nargs="?", default=None,
@@ -275,6 +281,7 @@ def _finish(args, res, prob, opts, img, resid, t0, t_start, log) -> int:
                       "fixed": {k: v for k, v in prob.init.items() if k not in prob.free}}
     summ["residual_rms_jy_beam"] = None if resid is None else float(np.std(resid))
     summ["image_rms_jy_beam"] = None if img is None else img.rms_jy_beam
+    summ["systematics"] = SYSTEMATICS_NOTE
     from ..pipeline import _json_default
 
     (out / "fit.json").write_text(json.dumps(summ, indent=2, default=_json_default))
@@ -282,6 +289,8 @@ def _finish(args, res, prob, opts, img, resid, t0, t_start, log) -> int:
     log(f"best m = {best.m}: " + ", ".join(f"{k} = {b['params'][k]:.5g} +- {b['errors'][k]:.2g}" for k in prob.free))
     log(f"chi2 = {best.gof['chi2']:.6g} for {best.gof['dof']} dof (reduced {best.gof['chi2_reduced']:.5g}, "
         f"z = {best.gof['z_score']:.3g}, p = {best.gof['p_value']:.3g}): {summ['verdict']}")
+    if not best.gof.get("acceptable", True):
+        log("note: a poor fit; the +- errors are statistical only. " + SYSTEMATICS_NOTE)
     if best.disc.get("fragments_inside_r_out"):
         log(f"warning: the best-fit disc fragments inside R_out (max alpha_grav {best.disc['max_alpha_grav']:.3g} "
             "exceeds alpha_crit): a disc of the model family would not be steady there")
