@@ -193,6 +193,17 @@ def _fill_columns(q, unreached):
     return q
 
 
+def _run_hyperion(model, wd, name):
+    """Write ``name``.rtin, run Hyperion (log in ``name``.log), return (ModelOutput, wall seconds)."""
+    from hyperion.model import ModelOutput
+
+    model.set_copy_input(False)
+    model.write(str(wd / f"{name}.rtin"), overwrite=True)
+    t0 = time.perf_counter()
+    model.run(str(wd / f"{name}.rtout"), logfile=str(wd / f"{name}.log"), mpi=False, overwrite=True)
+    return ModelOutput(str(wd / f"{name}.rtout")), time.perf_counter() - t0
+
+
 def step_hyperion(case: str) -> None:
     """Hyperion's part. Run 1: Lucy iterations with the modified random walk and the PDA for the
     temperatures (isotropic scattering with the reduced albedo), from the star (a point source)
@@ -200,7 +211,7 @@ def step_hyperion(case: str) -> None:
     Run 2: the monochromatic ray-traced image at the observing frequency, face-on, with run 1's
     temperatures and absorption-only dust (the emission model the fit assumes; scattering at
     ALMA wavelengths is a separate question)."""
-    from hyperion.model import Model, ModelOutput
+    from hyperion.model import Model
 
     hb = os.environ.get("HYPERION_BIN")
     if hb:
@@ -237,12 +248,7 @@ def step_hyperion(case: str) -> None:
     m.set_mrw(True, gamma=2.0)
     m.set_pda(False)  # Hyperion's iterative PDA does not finish on 4e5+ cells in reasonable time
     m.set_n_photons(initial=int(c["n_photons"]), imaging=0)
-    m.set_copy_input(False)
-    m.write(str(wd / "temp.rtin"), overwrite=True)
-    t0 = time.perf_counter()
-    m.run(str(wd / "temp.rtout"), logfile=str(wd / "temp.log"), mpi=False, overwrite=True)
-    t_mc = time.perf_counter() - t0
-    out = ModelOutput(str(wd / "temp.rtout"))
+    out, t_mc = _run_hyperion(m, wd, "temp")
     q = out.get_quantities()
     se = q["specific_energy"].array[0] if isinstance(q["specific_energy"].array, list) else q["specific_energy"].array
     temp = q["temperature"].array[0] if isinstance(q["temperature"].array, list) else q["temperature"].array
@@ -269,18 +275,10 @@ def step_hyperion(case: str) -> None:
     half = 1.2 * c["r_out_au"] * AU
     im.set_image_limits(-half, half, -half, half)
     m2.set_n_photons(imaging_sources=0, imaging_dust=0, raytracing_sources=0, raytracing_dust=int(c["n_ray"]))
-    m2.set_copy_input(False)
-    m2.write(str(wd / "image.rtin"), overwrite=True)
-    t0 = time.perf_counter()
-    m2.run(str(wd / "image.rtout"), logfile=str(wd / "image.log"), mpi=False, overwrite=True)
-    t_im = time.perf_counter() - t0
-    out2 = ModelOutput(str(wd / "image.rtout"))
+    out2, t_im = _run_hyperion(m2, wd, "image")
     img = out2.get_image(units="Jy", distance=c["dpc"] * PC)
-    try:  # the temperatures of the filled specific energies, as Hyperion converts them
-        t2 = out2.get_quantities()["temperature"].array
-        temp = np.asarray(t2[0] if isinstance(t2, list) else t2, dtype=np.float64)
-    except Exception:  # noqa: BLE001  (older outputs: keep run 1's)
-        pass
+    # run 1's temperatures as Hyperion wrote them (unreached cells at the floor); step 'pack'
+    # fills them the way the specific energies were filled for the image
     jy_px = np.asarray(img.val)[0, :, :, 0]  # (y, x) Jy per pixel
     np.savez(wd / "hyperion.npz", jy_per_pixel=jy_px, pixel_au=2 * half / N_PIX / AU,
              temperature=np.asarray(temp).transpose(2, 1, 0)[1:], lam_um=lam_obs, t_mc_s=t_mc, t_image_s=t_im,
@@ -404,7 +402,7 @@ def step_pack(case: str) -> None:
         shutil.copy(wd / f, dst / f)
     T = h["temperature"]  # (r, theta, phi), sgdisc's order, without Hyperion's empty first cell
     rho = d["rho_dust"]
-    T = _fill_columns(T, _unreached(T, rho))  # the image was made with the same filling
+    T = _fill_columns(T, _unreached(T, rho))  # as the specific energies were filled for the image
     tw = d["theta_walls"]
     n_t = tw.size - 1
     mid = [n_t // 2 - 1, n_t // 2]

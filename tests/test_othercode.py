@@ -62,10 +62,11 @@ def test_casa_uvfits_of_the_hyperion_disc_reads_with_casa_noise():
 
 
 def test_fit_to_hyperion_casa_data_recovers_r_out_and_says_the_fit_is_poor():
-    """The uv fit (physical preset, semi-analytic temperatures, m = 6 fixed, one start 0.3 dex and
-    20 % off) on case C: R_out within 10 % of the truth (measured -4 % in experiments/othercode_fit.py),
-    and the goodness of fit flags the model as unable to explain the data (measured chi^2/dof 1.30
-    for 31 200 data, z ~ 37): the temperature systematic (Hyperion's star-heated interior is
+    """The uv fit (physical preset, semi-analytic temperatures, m = 6 fixed, free log Mdot, R_out, PA,
+    one start 0.3 dex and 20 % off) on case C: R_out within 10 % of the truth, and the goodness of
+    fit flags the model as unable to explain the data (experiments/othercode_fit.py's 5-parameter,
+    2-start fit of the same data measured R_out -4 %, chi^2/dof 1.30 for 31 200 data, z = 37):
+    the temperature systematic (Hyperion's star-heated interior is
     colder than the semi-analytic model) biases log Mdot by -0.7 dex with a Laplace error of
     0.001 dex, and the fit must not pass that off as a good fit (docs/fit.md, "Data sgdisc did
     not make")."""
