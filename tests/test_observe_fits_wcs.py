@@ -24,6 +24,7 @@ from sgdisc.observe.fits import (read_sky_frame, read_sky_model, sky_frame, sky_
                                  write_observation)
 from sgdisc.observe.simulate import observe_beam, observe_uv
 from sgdisc.observe.uvfits import from_observation, read_uvfits, write_uvfits
+from test_observe_imaging import _peak_position as _peak  # noqa: E402  (the sub-pixel peak fit)
 
 PIX, FREQ, RA, DEC = 0.05, 345.0, 240.5, -24.0
 CASES = [(32, 17.0), (32, 16.5), (33, 17.0), (33, 17.5)]  # (n, CRPIX): even, even corner, odd, odd corner
@@ -44,18 +45,6 @@ def _point_model(path, n, crpix, radesys="FK5"):
     h = sky_header(n, PIX, FREQ, RA, DEC, radesys=radesys)
     h["CRPIX1"] = h["CRPIX2"] = crpix
     fits.PrimaryHDU(img[None, None], header=h).writeto(path, overwrite=True)
-
-
-def _peak(img, frac=0.5):
-    """Sub-pixel (j, i) of the maximum: 2D quadratic least-squares fit to log(img) above ``frac``
-    of the peak (the pixel set and the point-symmetric PSF are symmetric about the source)."""
-    J, I = np.indices(img.shape)
-    m = img >= frac * img.max()
-    j, i, y = J[m].astype(float), I[m].astype(float), np.log(img[m])
-    A = np.stack([np.ones_like(j), j, i, j * j, j * i, i * i], axis=1)
-    c = np.linalg.lstsq(A, y, rcond=None)[0]
-    H = np.array([[2 * c[3], c[4]], [c[4], 2 * c[5]]])
-    return np.linalg.solve(H, -c[1:3])
 
 
 def _lm(ra, dec, ra0, dec0):
