@@ -16,6 +16,9 @@ config of the shared CASA reference README). Either interpreter may be left out.
    exp(-2 pi i dw/lambda)) and recomputes uvw from the antenna table and times.
 3. CASA: importuvfits, the MS columns (UVW = -(u, v, w) lambda, DATA, WEIGHT, TIME), and a
    natural-weighted tclean dirty image of the C40-6 file, whose peak must sit at (+0.3", +0.1").
+4. CASA on sgdisc's own Measurement Set of the C40-6 table (``sgdisc.observe.ms.write_ms``, written
+   when python-casacore is installed here): its columns against the importuvfits MS, listobs, and
+   tclean's dirty peak position.
 
 Prints a table, writes WORKDIR/uvfits_external_check.json and figures/uvfits_casa_check.png.
 """
@@ -61,7 +64,7 @@ print(json.dumps(out))
 '''
 
 CASA_CHECK = r'''
-import json, shutil, sys, numpy as np
+import json, os, shutil, sys, numpy as np
 from casatasks import importuvfits, tclean
 from casatools import table, image
 import casatools
@@ -90,6 +93,30 @@ res["peak_jy_beam"] = float(pix.max())
 res["peak_east_arcsec"] = float(np.degrees(w[0] - pd[0]) * np.cos(pd[1]) * 3600)
 res["peak_north_arcsec"] = float(np.degrees(w[1] - pd[1]) * 3600)
 np.save(work + "/casa_check_dirty.npy", pix)
+own = f.replace(".uvfits", ".ms")  # sgdisc.observe.ms.write_ms of the same table: opened as CASA's own MS
+if os.path.isdir(own):
+    cols = {}
+    for subt, col in (("", "UVW"), ("", "DATA"), ("", "WEIGHT"), ("", "SIGMA"), ("", "TIME"), ("", "ANTENNA1"),
+                     ("", "ANTENNA2"), ("/ANTENNA", "POSITION"), ("/FIELD", "PHASE_DIR"),
+                     ("/SPECTRAL_WINDOW", "CHAN_FREQ"), ("/POLARIZATION", "CORR_TYPE")):
+        vals = []
+        for m in (ms, own):
+            tb.open(m + subt); vals.append(tb.getcol(col)); tb.close()
+        a, b = (np.asarray(v) for v in vals)
+        cols[(subt[1:] + "." if subt else "") + col] = float(np.max(np.abs(a - b))) if a.shape == b.shape else f"shape {a.shape} vs {b.shape}"
+    res["ms_vs_importuvfits_max_abs"] = cols
+    from casatasks import listobs
+    res["ms_listobs_ok"] = bool(listobs(vis=own, listfile=work + "/own_listobs.txt", overwrite=True))
+    for ext in (".image", ".psf", ".pb", ".residual", ".model", ".sumwt", ".weight"):
+        shutil.rmtree(img + "_ms" + ext, ignore_errors=True)
+    tclean(vis=own, imagename=img + "_ms", imsize=256, cell="0.01arcsec", niter=0, weighting="natural", specmode="mfs", stokes="I")
+    ia.open(img + "_ms.image"); pix2 = ia.getchunk()[:, :, 0, 0]; cs2 = ia.coordsys(); ia.close()
+    i, j = np.unravel_index(np.argmax(pix2), pix2.shape)
+    w = cs2.toworld([sub(pix2[:, j], i), sub(pix2[i, :], j), 0, 0], "n")["numeric"]
+    res["ms_peak_jy_beam"] = float(pix2.max())
+    res["ms_peak_east_arcsec"] = float(np.degrees(w[0] - pd[0]) * np.cos(pd[1]) * 3600)
+    res["ms_peak_north_arcsec"] = float(np.degrees(w[1] - pd[1]) * 3600)
+    res["ms_dirty_minus_importuvfits_dirty_rel"] = float(np.max(np.abs(pix2 - pix)) / pix.max())
 print(json.dumps(res))
 '''
 
@@ -111,6 +138,13 @@ def write_cases(work):
         t = uvfits.from_observation(obs, object_name="point source")
         f = os.path.join(work, f"pt_{arr}_{stokes}.uvfits")
         uvfits.write_uvfits(f, t, stokes=stokes)
+        if arr == "C40-6" and stokes == "XXYY":  # the same table as a Measurement Set, if python-casacore is here
+            try:
+                from sgdisc.observe import ms
+
+                ms.write_ms(f.replace(".uvfits", ".ms"), t, overwrite=True)
+            except ValueError as exc:
+                print(f"no Measurement Set check: {exc}")
         np.savez(f.replace(".uvfits", "_truth.npz"), u=t.u, v=t.v, w=t.w, vis=t.vis, sigma=t.sigma, jd=t.time_jd,
                  l=lr, m=mr, flux=FLUX, freq=345e9)
         files.append(f)
@@ -155,6 +189,14 @@ def main(argv=None):
               f"{c['weight_times_2sigma2_minus_1']:.1e}, TIME {c['time_minus_s'] * 1e3:.2f} ms; tclean dirty peak "
               f"{c['peak_jy_beam'] * 1e3:.3f} mJy/beam at {c['peak_east_arcsec']:+.4f}\" E {c['peak_north_arcsec']:+.4f}\" N "
               f"(source at {L_AS:+.4f}\" E {M_AS:+.4f}\" N)")
+        if "ms_vs_importuvfits_max_abs" in c:
+            print("sgdisc's own Measurement Set (sgdisc.observe.ms) against CASA's importuvfits MS of the same "
+                  "table, max |difference| per column:")
+            for k, v in c["ms_vs_importuvfits_max_abs"].items():
+                print(f"  {k:<28} {v:.3g}" if not isinstance(v, str) else f"  {k:<28} {v}")
+            print(f"  listobs ok: {c['ms_listobs_ok']}; tclean dirty peak {c['ms_peak_jy_beam'] * 1e3:.3f} mJy/beam at "
+                  f"{c['ms_peak_east_arcsec']:+.4f}\" E {c['ms_peak_north_arcsec']:+.4f}\" N; dirty image - "
+                  f"importuvfits dirty image: {c['ms_dirty_minus_importuvfits_dirty_rel']:.1e} of the peak")
         import matplotlib
 
         matplotlib.use("Agg")

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from typing import Optional
 
@@ -229,7 +230,14 @@ def read_vis_data(path) -> VisData:
     """Read visibilities: a .npz (keys u, v, vis, sigma, freq_ghz; see :func:`write_vis_data`) or a
     random-groups UVFITS file (``sgdisc observe --vis-out``, ``sgdisc run``'s vis_<tag>.uvfits, or
     CASA's exportuvfits of a one-channel continuum MS; read by :func:`sgdisc.observe.uvfits.read_uvfits`,
-    which turns its uvw and weights into sgdisc's u, v [lambda] and sigma per part of Stokes I)."""
+    which turns its uvw and weights into sgdisc's u, v [lambda] and sigma per part of Stokes I), or a
+    one-channel Measurement Set directory (:func:`sgdisc.observe.ms.read_ms`, python-casacore)."""
+    if os.path.isdir(path):
+        from .observe.ms import read_ms
+
+        t = read_ms(path)
+        return VisData(u=np.asarray(t.u, float), v=np.asarray(t.v, float), vis=np.asarray(t.vis, np.complex128),
+                       sigma=np.asarray(t.sigma, float), freq_ghz=float(t.freq_ghz))
     if _is_fits(path):
         from .observe.uvfits import read_uvfits
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import socket
 
 import numpy as np
 
@@ -54,9 +55,38 @@ def prepare_out(out: pathlib.Path, overwrite: bool) -> pathlib.Path:
     parent = out.resolve().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        return pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.part-", dir=parent))
+        remove_stale_parts(parent, out.name)
+        return pathlib.Path(tempfile.mkdtemp(prefix=f".{out.name}.part-{_HOST}-{os.getpid()}-", dir=parent))
     except OSError as exc:
         raise ValueError(f"{where}: cannot write in {str(parent)!r} ({exc.strerror or exc})") from None
+
+
+_HOST = "".join(c if c.isalnum() else "_" for c in socket.gethostname()) or "host"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def remove_stale_parts(parent: pathlib.Path, name: str) -> list:
+    """Remove the temporary ``.<name>.part-<host>-<pid>-*`` directories of runs on this host whose
+    process no longer exists (a run killed by SIGKILL or the out-of-memory killer cannot clean up
+    after itself); a live run's, another host's, or an unparseable one is left alone."""
+    import shutil
+
+    removed = []
+    for p in parent.glob(f".{name}.part-{_HOST}-*"):
+        pid = p.name[len(f".{name}.part-{_HOST}-"):].split("-", 1)[0]
+        if p.is_dir() and pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
+    return removed
 
 
 def commit_out(tmp: pathlib.Path, out: pathlib.Path) -> None:

@@ -1074,12 +1074,14 @@ def run_scan(config, out, *, resume: bool = False, overwrite: bool = False, back
     if not os.access(parent, os.W_OK):
         raise ValueError(f"out: cannot write in {parent!r} (permission denied)")
     _check_grid_size(cfg, parent)
+    created = False
     if os.path.exists(path) and resume:
         done = _open_for_resume(path, cfg)
     else:
         if os.path.exists(path) and not overwrite:
             raise ValueError(f"out: {path!r} exists; resume it (--resume) or overwrite it (--overwrite)")
         _create_file(path, cfg)
+        created = True
         done = np.zeros(cfg.n_points, dtype=bool)
     todo = [k for k in range(cfg.n_chunks) if not done[k * cfg.chunk_size:(k + 1) * cfg.chunk_size].all()]
     bar = _Progress(cfg.n_points, int(done.sum()), progress)
@@ -1114,6 +1116,10 @@ def run_scan(config, out, *, resume: bool = False, overwrite: bool = False, back
                 _run_local(cfg, todo, workers or os.cpu_count() or 1, handle, failed)
             else:
                 _run_dask(cfg, todo, workers, dask_address, dask_client, dask_processes, handle, failed)
+    except BaseException:
+        if created and state["computed"] == 0 and os.path.exists(path):
+            os.remove(path)  # a new scan that computed nothing (no scheduler, Ctrl-C at once) leaves no file
+        raise
     finally:
         bar.close()
     counts = _status_counts(path, cfg)

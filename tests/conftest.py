@@ -1,4 +1,5 @@
 import atexit
+import gc
 import os
 import resource
 import shutil
@@ -78,7 +79,13 @@ if _PROFILE_N:
 
 
 def pytest_collection_finish(session):
-    """Start the selected tutorial notebooks in the background (tests/test_notebooks.py)."""
+    """Start the selected tutorial notebooks in the background (tests/test_notebooks.py).
+
+    Not under pytest-xdist: there every worker collects every test, so each would start them all;
+    the worker that is given tests/test_notebooks.py (``--dist loadfile``) runs them itself, each
+    test starting its own notebook."""
+    if hasattr(session.config, "workerinput"):
+        return
     paths = [item.callspec.params["path"] for item in session.items
              if getattr(getattr(item, "module", None), "__name__", "") == "test_notebooks"
              and hasattr(item, "callspec")]
@@ -90,3 +97,8 @@ def pytest_sessionfinish(session):
     mod = sys.modules.get("test_notebooks")
     if mod is not None:
         mod.stop_background()
+    if hasattr(session.config, "workerinput"):
+        # an xdist worker is stopped by an interrupt of its main thread; with the collector off that
+        # interrupt cannot land inside jax's gc callback (a spurious "exception ignored" warning)
+        gc.collect()
+        gc.disable()

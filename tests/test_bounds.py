@@ -193,3 +193,28 @@ def test_output_directory_rules(tmp_path):
     assert not tmp.exists() and [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
     assert pipeline.run_id(pipeline.validate_config({})) == pipeline.run_id(pipeline.default_config())
     assert pipeline.run_id(pipeline.validate_config({"seed": 1})) != pipeline.run_id(pipeline.validate_config({}))
+
+
+def test_a_killed_runs_temporary_directory_is_removed_by_the_next_run(tmp_path):
+    """SIGKILL leaves the run's .part directory behind; the next run into the same place removes
+    the ones whose process is gone and keeps a live run's."""
+    import subprocess
+    import sys
+
+    from sgdisc import run_io
+
+    p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    live = tmp_path / f".run.part-{run_io._HOST}-{p.pid}-abc"
+    live.mkdir()
+    dead_proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead_proc.wait()
+    dead = tmp_path / f".run.part-{run_io._HOST}-{dead_proc.pid}-xyz"
+    (dead / "sub").mkdir(parents=True)
+    other_host = tmp_path / ".run.part-elsewhere-1-q"
+    other_host.mkdir()
+    try:
+        tmp = pipeline._prepare_out(tmp_path / "run", overwrite=False)
+        assert not dead.exists() and live.is_dir() and other_host.is_dir() and tmp.is_dir()
+    finally:
+        p.kill()
+        p.wait()

@@ -86,3 +86,4 @@ def test_unreachable_dask_scheduler_is_one_line(tmp_path, capsys, monkeypatch):
     rc = main(["scan", str(cfg), "--out", str(tmp_path / "d.h5"), "--dask", "tcp://127.0.0.1:9", "--quiet"])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1 and "--dask: cannot reach the Dask scheduler" in err
+    assert not (tmp_path / "d.h5").exists()  # a new scan that computed nothing leaves no empty file

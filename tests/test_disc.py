@@ -160,8 +160,17 @@ def test_self_gravitating_at_t_irr_fragments_and_differentiates():
 
 
 def test_disc_mass_integration_converges():
-    """Trapezoid in ln r is second order: halving the step cuts the error ~4x."""
-    masses = [float(disc_mass(solve_disc(1e-7, 100.0, n_radii=n))) for n in (65, 129, 257, 1025)]
+    """Trapezoid in ln r is second order: halving the step cuts the error ~4x.
+
+    One solve on 1025 radii; the 65-, 129- and 257-radius grids are every 16th, 8th and 4th of its
+    radii (the grid is geometric, end points included: checked), and each radius is solved on its
+    own, so these are the coarse grids' profiles without compiling three more solvers."""
+    import dataclasses
+
+    fine = solve_disc(1e-7, 100.0, n_radii=1025)
+    r = np.asarray(fine.r)
+    np.testing.assert_allclose(r[::16], np.geomspace(r[0], r[-1], 65), rtol=1e-12)
+    masses = [float(disc_mass(dataclasses.replace(fine, r=fine.r[::k], sigma=fine.sigma[::k]))) for k in (16, 8, 4, 1)]
     e1, e2 = abs(masses[0] - masses[3]), abs(masses[1] - masses[3])
     assert e1 / e2 == pytest.approx(4.0, rel=0.35)
     assert abs(masses[2] - masses[3]) / masses[3] < 1e-3

@@ -215,6 +215,7 @@ def uv_problem(uv_scene):
     return prob, truth, scene, pix_t
 
 
+@pytest.mark.slow  # default suite <= 6 min (issue 13): the default run fits data sgdisc did not make instead (tests/test_othercode.py)
 def test_recovery_from_3d_ray_traced_uv_observation(uv_problem):
     """The issue's check, small: a 3D ray trace observed in uv mode (C40-5, 5 min, 345 GHz, 100 pc),
     fitted by the thin-disc model: log Mdot within 0.1 dex and within 3 of its reported sigma,

@@ -171,3 +171,13 @@ def test_vis_out_of_an_icrs_model_is_labelled_fk5_j2000(observed, tmp_path):
     assert b.ra_deg == pytest.approx(ra, abs=1e-12) and b.dec_deg == pytest.approx(dec, abs=1e-12)
     assert abs(b.ra_deg - a.ra_deg) > 1e-6  # the frame tie (31 mas) is applied
     np.testing.assert_array_equal(a.vis, b.vis)
+
+
+def test_sky_and_scene_declinations_must_agree():
+    """observe() tracks the source at Scene.dec_deg and writes that position out: a sky model at
+    another declination would be observed at the wrong elevation and labelled with the wrong
+    position, so it is refused naming the key (raised before any uv track is computed)."""
+    from sgdisc.observe import SkyModel, observe
+    sky = SkyModel(np.zeros((8, 8)), 0.01, 220.0, dec_deg=30.0)
+    with pytest.raises(ValueError, match=r"^dec_deg: the sky model is at declination \+30\.0+ deg"):
+        observe(sky, Scene(freq_ghz=220.0, array="C40-5", dec_deg=-24.0))

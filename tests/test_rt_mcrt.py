@@ -145,6 +145,7 @@ def test_noise_scaling_and_determinism(ext_grid, silicate):
     assert not np.array_equal(c.temperature, e.temperature)
 
 
+@pytest.mark.slow  # default suite <= 6 min (issue 13): an equivalence of two loop forms of one computation; both forms run in the default suite
 def test_unrolled_default_gives_the_same_bits(silicate):
     """The default config (unrolled crossing sub-steps) and the tests' CFG (rolled) are the same
     computation: bit-identical temperatures (on this grid; on the thick RADMC-3D reference disc

@@ -150,6 +150,7 @@ def test_mcrt_3d_hybrid_equals_2d_on_an_axisymmetric_thick_disc(grid):
     _hybrid_vs_2d_thick(grid, 1.0, 20_000, 0.03)
 
 
+@pytest.mark.slow  # default suite <= 6 min (issue 13): the 3D hybrid's fill-in against 2D; the default run keeps test_mcrt_2d_equals_3d_on_axisymmetric_density
 def test_mcrt_3d_hybrid_equals_2d_on_a_less_thick_disc(grid):
     """The default run's version of the test above (~10 s instead of ~80 s): the same disc with a
     tenth of the dust (tau 10x lower, still 11 filled cells per phi slice: the fill-in and its
@@ -223,6 +224,7 @@ def test_accretion_heat_source_total_and_distribution(hall_disc):
         sources.accretion_heat_source(m.grid, prof, m.rho_gas[..., :3])
 
 
+@pytest.mark.slow  # default suite <= 6 min (issue 13): the heat-source path stays in the default run through tests/test_rt_mcrt.py::test_internal_heat_source
 def test_mc_heat_only_slab_matches_grey_diffusion():
     """Heat-source-only MC of an optically thick grey slab vs the analytic (Eddington) solution.
 

@@ -103,6 +103,7 @@ def test_star_flux_and_bilinear_position():
     np.testing.assert_allclose((a - b)[15:17, 15:17], f_star / 4, rtol=1e-12)  # centre between 4 pixels
 
 
+@pytest.mark.slow  # default suite <= 6 min (issue 13): the same chain (solver, geometry, opacity, thin image) is differentiated against central differences in tests/test_fit.py::test_loss_gradient_matches_central_differences_for_every_parameter
 def test_gradients_match_finite_differences():
     # d(flux-weighted statistic)/d(theta) through the disc solver's implicit gradient, the
     # geometry and the dust opacity, against central differences (float64)

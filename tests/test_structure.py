@@ -273,6 +273,7 @@ def test_density_gradient_in_a_max(prof, mode):
     assert float(g) == pytest.approx(float(fd), rel=1e-6)
 
 
+@pytest.mark.slow  # default suite <= 6 min (issue 13): the solver's implicit gradient stays in tests/test_disc.py::test_gradients_match_finite_differences
 def test_density_gradient_in_mdot_through_solver():
     """d(weighted dust mass)/d ln Mdot through sgdisc.disc's solver equals a central difference."""
     from sgdisc.disc import solve_disc_cgs

@@ -50,14 +50,16 @@ def add_parser(subparsers):
     p.add_argument("--seed", type=int, default=0, help="noise seed (0)")
     p.add_argument("--out", required=True, metavar="OBS.fits", help="output image (Jy/beam)")
     p.add_argument("--vis-out", default=None, metavar="VIS.uvfits",
-                   help="also write the visibilities (uv mode): .uvfits (random-groups UVFITS) or .npz")
+                   help="also write the visibilities (uv mode): .uvfits (random-groups UVFITS), .ms (Measurement "
+                        "Set; needs python-casacore) or .npz")
     add_json(p, "print the summary as JSON")
     p.set_defaults(func=run)
     return p
 
 
 def write_visibilities(path, obs, frame=("FK5", 2000.0)) -> str:
-    """``--vis-out``: the observation's visibilities as UVFITS (``sgdisc.observe.uvfits``) or, for a
+    """``--vis-out``: the observation's visibilities as UVFITS (``sgdisc.observe.uvfits``), for a
+    ``.ms`` name as a Measurement Set (``sgdisc.observe.ms``, replaced if it exists) or, for a
     ``.npz`` name, as ``sgdisc.fit.write_vis_data`` writes them; returns the path. UVFITS implies
     FK5 J2000 (EQUINOX 2000), so a phase centre in another ``frame`` (RADESYS, EQUINOX of the
     model) is converted to it (``sgdisc.observe.fits.to_fk5_j2000``)."""
@@ -68,6 +70,16 @@ def write_visibilities(path, obs, frame=("FK5", 2000.0)) -> str:
         from ..fit import vis_data_from_observation, write_vis_data
 
         write_vis_data(path, vis_data_from_observation(obs))
+    elif str(path).rstrip("/").lower().endswith(".ms"):  # a Measurement Set (python-casacore)
+        import dataclasses
+
+        from ..observe.fits import to_fk5_j2000
+        from ..observe.ms import write_ms
+        from ..observe.uvfits import from_observation
+
+        t = from_observation(obs)
+        ra, dec = to_fk5_j2000(t.ra_deg, t.dec_deg, *frame)
+        write_ms(path, dataclasses.replace(t, ra_deg=ra, dec_deg=dec), overwrite=True)
     else:
         import dataclasses
 

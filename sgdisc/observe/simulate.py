@@ -407,6 +407,10 @@ def observe(sky: SkyModel, scene: Scene, key=None, mode: Optional[str] = None, a
     if abs(sky.freq_ghz - scene.freq_ghz) > 1e-6 * scene.freq_ghz:
         raise ValueError(f"sky model frequency {sky.freq_ghz:g} GHz differs from the scene's "
                          f"{scene.freq_ghz:g} GHz")
+    if abs(sky.dec_deg - scene.dec_deg) > 1e-6:  # 4 mas: the uv tracks and the output header use one declination
+        raise ValueError(f"dec_deg: the sky model is at declination {sky.dec_deg:+.6f} deg but the scene observes "
+                         f"{scene.dec_deg:+.6f} deg (Scene.dec_deg sets the uv tracks and the output's position); "
+                         f"give both the same declination")
     key = jax.random.PRNGKey(0) if key is None else key
     mode = scene.mode if mode is None else mode
     if mode not in ("beam", "uv", "auto"):
