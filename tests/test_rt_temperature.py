@@ -152,7 +152,7 @@ def test_mcrt_3d_hybrid_equals_2d_on_an_axisymmetric_thick_disc(grid):
 
 @pytest.mark.slow  # default suite <= 6 min (issue 13): the 3D hybrid's fill-in against 2D; the default run keeps test_mcrt_2d_equals_3d_on_axisymmetric_density
 def test_mcrt_3d_hybrid_equals_2d_on_a_less_thick_disc(grid):
-    """The default run's version of the test above (~10 s instead of ~80 s): the same disc with a
+    """The cheaper version of the test above (~10 s of MC instead of ~80 s): the same disc with a
     tenth of the dust (tau 10x lower, still 11 filled cells per phi slice: the fill-in and its
     2D/3D mask equality are exercised) and 5000 packets. The |t| bound (1.5) is normalised by the
     part-run noise and stays; the median |dT|/T bound scales with the noise, N^-1/2: 3 % at 2e4
