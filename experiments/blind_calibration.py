@@ -109,16 +109,14 @@ def band_fwhm(freq):
 
 
 def resolvable(r_edge_au, fwhm_arcsec, distance_pc=DISTANCE, m=M_ARMS, b=B_PITCH):
-    """True where the blind search can see the true spiral: its arm spacing perpendicular to the
-    arms, 2 pi r sin(p) / m, reaches LAMBDA_BEAMS FWHM (blind.make_bank's criterion) inside the disc,
-    r_res = LAMBDA_BEAMS FWHM m / (2 pi sin p) <= r_edge - MIN_WINDOW_FWHM FWHM."""
-    sin_p = np.sin(np.arctan(b))
-    r_res = LAMBDA_BEAMS * fwhm_arcsec * m / (2.0 * np.pi * sin_p)
-    return np.asarray(r_edge_au) / distance_pc - r_res >= MIN_WINDOW_FWHM * fwhm_arcsec
+    """The surrogate's resolution gate with this script's constants: detect.blind_resolvable (the one
+    implementation; r_res = LAMBDA_BEAMS FWHM m / (2 pi sin p) <= r_edge/d - MIN_WINDOW_FWHM FWHM)."""
+    return detect.blind_resolvable(r_edge_au, distance_pc, fwhm_arcsec, m=m, b=b, min_wavelength_beams=LAMBDA_BEAMS,
+                                   min_window_fwhm=MIN_WINDOW_FWHM)
 
 
 # --------------------------------------------------------------------------- one disc
-def _disc_scene(freq, mdot, r_out, t_irr, opt):
+def _disc_scene(freq, mdot, r_out, t_irr, opt, distance=DISTANCE):
     """Profile, map scene (the map's own grid for this disc), star and oracle S/N_spiral."""
     from sgdisc.disc import solve_disc_cgs
     from sgdisc.rt import Star
@@ -127,8 +125,8 @@ def _disc_scene(freq, mdot, r_out, t_irr, opt):
                           np.array([0.01]), np.array([1.0]) * const.AU, np.array([r_out]) * const.AU)
     flags = detect_map._disc_flags(prof)
     r_edge = float(flags["r_edge_au"][0])
-    pix, npix = detect_scan._detect_map_grid(freq, DISTANCE, r_edge, opt)
-    scene = detect_scan._detect_map_scene(freq, DISTANCE, pix, npix, opt)
+    pix, npix = detect_scan._detect_map_grid(freq, distance, r_edge, opt)
+    scene = detect_scan._detect_map_scene(freq, distance, pix, npix, opt)
     st, sp = pipeline.DEFAULT_CONFIG["star"], pipeline.DEFAULT_CONFIG["spiral"]
     star = Star(st["radius_rsun"] * const.R_SUN, st["teff_k"], const.M_SUN)
     r = detect_map.detect_batch(scene, None, None, profile=prof, m=10.0, a_au=sp["a_au"], b=sp["b"], t_irr_k=t_irr,
@@ -162,10 +160,10 @@ def _p_at(srch, z_noise, zs_null, zs_real, fac, n_real):
     return float(np.mean(fap <= blind.FAP_3SIGMA))
 
 
-def score_disc(freq, mdot, r_out, t_irr, opt, n_null, seed, targets=TARGETS):
+def score_disc(freq, mdot, r_out, t_irr, opt, n_null, seed, targets=TARGETS, distance=DISTANCE):
     """Oracle S/N_0 and the full blind search's p_detected at oracle S/N = each target."""
     t0 = time.perf_counter()
-    prof, scene, star, sp, r_edge, snr0, frag = _disc_scene(freq, mdot, r_out, t_irr, opt)
+    prof, scene, star, sp, r_edge, snr0, frag = _disc_scene(freq, mdot, r_out, t_irr, opt, distance)
     row = {"freq_ghz": freq, "mdot_msun_yr": mdot, "r_out_au": r_out, "t_irr_k": t_irr, "r_edge_au": r_edge,
            "fragments": frag, "npix": scene.npix, "snr_oracle": snr0, "status": "ok"}
     if not snr0 > 0:
@@ -176,7 +174,7 @@ def score_disc(freq, mdot, r_out, t_irr, opt, n_null, seed, targets=TARGETS):
     zeros = jnp.zeros_like(jnp.asarray(sky))
     fwhm = float(np.sqrt(scene.beam.bmaj * scene.beam.bmin))
     try:
-        search = blind.make_beam_search(sky.shape, scene.pixel_arcsec, 0.0, 0.0, r_edge / DISTANCE, fwhm,
+        search = blind.make_beam_search(sky.shape, scene.pixel_arcsec, 0.0, 0.0, r_edge / distance, fwhm,
                                         noise_fn=lambda k: obs(zeros, k)[0])
     except blind.UnresolvedDisc as exc:
         row["status"] = f"not resolved ({exc})"
@@ -192,6 +190,7 @@ def score_disc(freq, mdot, r_out, t_irr, opt, n_null, seed, targets=TARGETS):
     zs_null = np.asarray(srch.project(jnp.asarray(s_null)[None]))
     zs_real = np.asarray(srch.project(jnp.asarray(s_real)[None]))
     row["n_templates"] = srch.bank.n_templates
+    row["fwhm_arcsec"], row["distance_pc"] = fwhm, float(distance)
     row["p_native"] = _p_at(srch, z_noise, zs_null, zs_real, 1.0, n_null)
     row["targets"] = list(targets)
     row["p_full"] = [_p_at(srch, z_noise, zs_null, zs_real, snr0 / t, n_null) for t in targets]
@@ -395,7 +394,10 @@ def figure_maps(scans, cal_o, cal_b, gate, path):
             po = np.where(fin, cal_o.probability(np.nan_to_num(snr), f), np.nan)
             res = resolvable(_r_edge_grid(md, R, tk), gate["fwhm_arcsec"][f"{f:g}"], distance_pc=d,
                              m=gate["m"], b=gate["b"])  # (the gate's constants are this script's)
-            pb = np.where(fin, cal_b.probability(np.nan_to_num(snr), f) * res, np.nan)
+            if "p_detect_blind" in s.data["detect"]:  # the scan's own surrogate (its scene's beam and distance)
+                pb = np.asarray(s["detect/p_detect_blind"][sel], dtype=np.float64)
+            else:  # an older scan: p_blind from the stored S/N and the calibration beam
+                pb = np.where(fin, cal_b.probability(np.nan_to_num(snr), f) * res, np.nan)
             frag = np.asarray(s["detect/fragments"][sel])
             erased = np.asarray(s["detect/spiral_erased"][sel])
             X, Y = np.meshgrid(R, md)
@@ -439,6 +441,76 @@ def figure_maps(scans, cal_o, cal_b, gate, path):
     print(f"wrote {path}")
 
 
+# ------------------------------------------------------------------ the check at another distance
+# discs of the map's axes for the check at 50 pc (4 per band; near the 220 GHz gate: R_out = 25 au, r_res = 24 au)
+CHECK_SAMPLE = {220.0: ((1e-7, 40.0, 0.0), (2.8e-7, 100.0, 0.0), (3e-8, 60.0, 0.0), (1e-7, 25.0, 0.0)),
+                680.0: ((1e-7, 40.0, 0.0), (2.8e-7, 60.0, 0.0), (3e-7, 30.0, 30.0), (6e-7, 50.0, 0.0))}
+
+
+def check_distance(args):
+    """The surrogate (calibrated at 140 pc) against the full blind search at ``args.check_distance`` on the
+    map's own scene there (experiments/detect_maps.py's DISTANCE_OVERRIDES included): mean |p_full - p_blind|
+    over the rescaled S/N values, per band; writes out/blind_calibration/check_<d>pc.json."""
+    d = float(args.check_distance)
+    opt = _options()
+    opt.update(_load_detect_maps().DISTANCE_OVERRIDES.get(d, {}))
+    cal_b = detect.load_calibration(path=args.out_json)
+    rows = []
+    t_all = time.perf_counter()
+    for f in BANDS:
+        for i, (md, ro, ti) in enumerate(CHECK_SAMPLE[f][:args.check_n]):
+            r = score_disc(f, md, ro, ti, opt, args.n_null, args.seed + 1000 + 100 * i + int(f), distance=d)
+            if r["status"] == "ok":
+                r["p_surrogate"] = detect.blind_probability(np.asarray(r["targets"]), f, r["r_edge_au"], d,
+                                                            r["fwhm_arcsec"], calibration=cal_b).tolist()
+                r["p_surrogate_native"] = float(detect.blind_probability(r["snr_oracle"], f, r["r_edge_au"], d,
+                                                                         r["fwhm_arcsec"], calibration=cal_b))
+                dd = np.abs(np.subtract(r["p_full"], r["p_surrogate"]))
+                extra = (f"p_full at native S/N {r['p_native']:.2f} (surrogate {r['p_surrogate_native']:.2f}); "
+                         f"mean |dp| {dd.mean():.3f}, max {dd.max():.2f}; {r['n_templates']} templates, "
+                         f"{r['wall_s']:.0f} s")
+            else:
+                extra = r["status"]
+            rows.append(r)
+            print(f"  {d:g} pc, {f:g} GHz, Mdot {md:.2g}, R_out {ro:g} au (edge {r['r_edge_au']:.0f}), T_irr {ti:g} K, "
+                  f"npix {r['npix']}: oracle S/N {r['snr_oracle']:.3g}; {extra} (load {os.getloadavg()[0]:.1f})",
+                  flush=True)
+    print(f"\n| band | disc (Mdot, R_out, T_irr) | S/N_0 | r_edge - r_res [FWHM] | "
+          + " | ".join(f"S/N {t:g}" for t in TARGETS if t in (3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0)) + " | mean abs dp |")
+    print("|---|---|---|---|" + "---|" * 7 + "---|")
+    allp = {f: [] for f in BANDS}
+    for r in rows:
+        if r["status"] != "ok":
+            print(f"| {r['freq_ghz']:g} GHz | {r['mdot_msun_yr']:.2g}, {r['r_out_au']:g} au, {r['t_irr_k']:g} K | "
+                  f"{r['snr_oracle']:.3g} | | {r['status']} |")
+            continue
+        marg = (r["r_edge_au"] / d - detect.blind_resolution_radius(r["fwhm_arcsec"])) / r["fwhm_arcsec"]
+        cells = [f"{pf:.2f} / {ps:.2f}" for t, pf, ps in zip(r["targets"], r["p_full"], r["p_surrogate"])
+                 if t in (3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0)]
+        dd = np.abs(np.subtract(r["p_full"], r["p_surrogate"]))
+        allp[r["freq_ghz"]].append(np.stack([r["p_full"], r["p_surrogate"]]))
+        print(f"| {r['freq_ghz']:g} GHz | {r['mdot_msun_yr']:.2g}, {r['r_out_au']:g} au, {r['t_irr_k']:g} K | "
+              f"{r['snr_oracle']:.3g} | {marg:+.1f} | " + " | ".join(cells) + f" | {dd.mean():.3f} |")
+    summary = {}
+    for f in BANDS:
+        if allp[f]:
+            a = np.concatenate(allp[f], axis=1)
+            dd = np.abs(a[0] - a[1])
+            summary[f"{f:g}"] = {"discs": len(allp[f]), "points": int(dd.size), "mean_abs_dp": float(dd.mean()),
+                                 "max_abs_dp": float(dd.max()),
+                                 "verdict_disagreements": int(np.sum((a[0] >= 0.5) != (a[1] >= 0.5)))}
+            print(f"{d:g} pc, {f:g} GHz: {len(allp[f])} discs ({dd.size} points): mean |p_full - p_blind| "
+                  f"{dd.mean():.3f}, max {dd.max():.2f}, verdict (p >= 0.5) disagreements "
+                  f"{summary[f'{f:g}']['verdict_disagreements']}")
+    print(f"(p_full / p_surrogate; n_null = n_real = {args.n_null}; {time.perf_counter() - t_all:.0f} s wall, "
+          f"load {os.getloadavg()})")
+    out = ROOT / "out" / "blind_calibration" / f"check_{d:g}pc.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"distance_pc": d, "summary": summary, "rows": rows, "n_null": args.n_null},
+                              indent=1, default=float))
+    print(f"wrote {out.relative_to(ROOT)}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n-null", type=int, default=200)
@@ -450,8 +522,13 @@ def main(argv=None):
     ap.add_argument("--map-n", type=int, default=16)
     ap.add_argument("--distances", type=float, nargs="+", default=[140.0])
     ap.add_argument("--rerun-maps", action="store_true")
+    ap.add_argument("--check-distance", type=float, default=None,
+                    help="score CHECK_SAMPLE with the full search at this distance and compare with the surrogate")
+    ap.add_argument("--check-n", type=int, default=4, help="discs per band of CHECK_SAMPLE")
     args = ap.parse_args(argv)
-    if args.refit:
+    if args.check_distance is not None:
+        check_distance(args)
+    elif args.refit:
         d = json.loads(pathlib.Path(args.out_json).read_text())
         args.n_null = int(d.get("n_null", args.n_null))
         fit_and_report(d["samples"], args)

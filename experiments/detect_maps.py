@@ -2,12 +2,18 @@
 
 Runs the scan of ``examples/scan_detect_map.toml`` (quantity set ``detect``, fidelity auto: thin-disc
 images batched by ``sgdisc.detect_map``; C40-8, 1 h, paper PWV, beam mode), one scan file per
-distance, and draws figures/detect_maps.png: log S/N_spiral in colour, the p(detected) = 0.5
-contour, the fragmentation region (hatched; Hall et al. 2016 Fig. 6.5's boundary) and the
-region where irradiation erases the spirals (grey; more than half the disc mass at
-irradiation-dominated radii). Prints the timing table: wall time of each map and of the whole
-set (compilation included), points/s, the warm per-point cost by fidelity path (batched thin
-vs pipeline.run per point) and the projection to a cluster; ``uptime``'s load with it.
+distance, and draws figures/detect_maps.png: log S/N_spiral in colour, the p_blind = 0.5 contour
+(solid orange: the stored ``p_detect_blind``, the blind search's surrogate, what an observer could
+claim) beside the oracle p = 0.5 contour (white dashed: ``p_detect_spiral``'s calibration of the
+paper-like arm check on the oracle S/N, recomputed from the stored S/N), the fragmentation region (hatched;
+Hall et al. 2016 Fig. 6.5's boundary) and the region where irradiation erases the spirals
+(dotted; more than half the disc mass at irradiation-dominated radii). Prints per panel the
+points detectable (p >= 0.5, not fragmenting) by each, and the timing table: wall and CPU time of
+each map and of the whole set (compilation included), points/s, the warm per-point cost by
+fidelity path (batched thin vs pipeline.run per point) and the projection to a cluster; the load
+average with it. figures/detect_maps_timing.json is merged per distance (one process per
+distance may run: ``--distances 140 --no-figure`` and ``--distances 50 --no-figure --no-costs``,
+then ``--figure-only --distances 140 50``, which adds the counts).
 
     python3 experiments/detect_maps.py [--n 32] [--distances 140 50] [--resume] [--h5-dir out/detect_maps]
 """
@@ -85,7 +91,16 @@ def per_point_costs(distance):
     return rows
 
 
+def _p_blind(s, sel, snr):
+    """The stored p_detect_blind (the scan's surrogate with the map scene's own beam and distance);
+    an older scan without it gives NaN (rerun the map)."""
+    if "p_detect_blind" in s.data["detect"]:
+        return np.asarray(s["detect/p_detect_blind"][sel], dtype=np.float64)
+    return np.full(np.shape(snr), np.nan)
+
+
 def figure(scans, path):
+    """figures/detect_maps.png and the per-panel counts; returns the counts (list of dicts)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -95,6 +110,10 @@ def figure(scans, path):
     t_irrs = scans[next(iter(scans))].axes["t_irr_k"]
     fig, axs = plt.subplots(len(rows), len(t_irrs), figsize=(4.0 * len(t_irrs), 3.3 * len(rows)), squeeze=False,
                             sharex=True, sharey=True)
+    counts = []
+    print("\n| d | band | T_irr | points | detectable & stable: oracle (p_detect_spiral) | blind surrogate (p_detect_blind) "
+          "| Mdot range, blind |")
+    print("|---|---|---|---|---|---|---|")
     for i, (d, f) in enumerate(rows):
         s = scans[d]
         jf = int(np.nonzero(s.axes["freq_ghz"] == f)[0][0])
@@ -103,9 +122,10 @@ def figure(scans, path):
             a = axs[i, j]
             sel = (0, jf, j)
             snr = s["detect/snr_spiral"][sel]
-            # p from the stored S/N with the calibration now stored (beam mode: the batched map path; the
+            # oracle p from the stored S/N with the calibration now stored (beam mode: the batched map path; the
             # band's own table), so the figure follows a recalibration without rerunning the map
             p = np.where(np.isfinite(snr), CAL.probability(np.nan_to_num(snr), f), np.nan)
+            pb = _p_blind(s, sel, snr)
             frag = s["detect/fragments"][sel]
             erased = s["detect/spiral_erased"][sel]
             X, Y = np.meshgrid(R, md)
@@ -114,29 +134,49 @@ def figure(scans, path):
             a.contour(X, Y, erased.astype(float), levels=[0.5], colors="w", linewidths=0.8, linestyles=":")
             a.contourf(X, Y, frag.astype(float), levels=[0.5, 1.5], colors="none", hatches=["////"])
             a.contour(X, Y, frag.astype(float), levels=[0.5], colors="r", linewidths=1.2)
-            if np.nanmax(p) >= 0.5:
-                a.contour(X, Y, np.nan_to_num(p), levels=[0.5], colors="orange", linewidths=1.6)
-            # the verdict's model range (docs/fidelity.md): p = 0.5 at S/N x (1 -/+ 25 %)
-            for fac in (1 - pipeline.SEMI_ANALYTIC_SNR_REL_ERROR, 1 + pipeline.SEMI_ANALYTIC_SNR_REL_ERROR):
-                pe = CAL.probability(np.nan_to_num(snr) * fac, f)
-                if np.nanmax(pe) >= 0.5 > np.nanmin(pe):
-                    a.contour(X, Y, pe, levels=[0.5], colors="orange", linewidths=0.8, linestyles="--")
+            # the blind surrogate (solid orange) and the oracle arm-check calibration (dashed white)
+            for q, col, ls in ((pb, "orange", "-"), (p, "w", "--")):
+                if np.nanmax(np.nan_to_num(q)) >= 0.5 > np.nanmin(np.nan_to_num(q)):
+                    a.contour(X, Y, np.nan_to_num(q), levels=[0.5], colors=col, linewidths=1.6, linestyles=ls)
             ok = (np.nan_to_num(p) >= 0.5) & ~frag
-            a.set_title(f"{d:g} pc, {f:g} GHz, T$_{{irr}}$ = {tk:g} K: {ok.sum()} detectable & stable", fontsize=8)
-            rng = (f" (Mdot {md[ok.any(1)].min():.2g} - {md[ok.any(1)].max():.2g})" if ok.any() else
-                   f" (max S/N {np.nanmax(snr):.3g})")
-            print(f"{d:g} pc, {f:g} GHz, T_irr = {tk:g} K: {ok.sum()} of {ok.size} detectable (p >= 0.5) & stable{rng}")
+            ok_b = (np.nan_to_num(pb) >= 0.5) & ~frag
+            rng = f"{md[ok_b.any(1)].min():.2g} - {md[ok_b.any(1)].max():.2g}" if ok_b.any() else "none"
+            n_done = int(np.sum(np.asarray(s.done[sel])))  # a scan still running: only its finished points count
+            if n_done < ok.size:
+                rng += f" (partial: {n_done} of {ok.size} points computed)"
+            counts.append({"distance_pc": d, "freq_ghz": f, "t_irr_k": float(tk), "points": int(ok.size),
+                           "computed": n_done,
+                           "oracle": int(ok.sum()), "blind": int(ok_b.sum()), "blind_mdot_range": rng,
+                           "max_snr": float(np.nanmax(snr))})
+            a.set_title(f"{d:g} pc, {f:g} GHz, T$_{{irr}}$ {tk:g} K: {ok_b.sum()} blind / {ok.sum()} arm check"
+                        + ("" if n_done == ok.size else f" ({n_done} done)"), fontsize=7)
+            print(f"| {d:g} pc | {f:g} GHz | {tk:g} K | {ok.size} | {ok.sum()} | {ok_b.sum()} | {rng} |")
             a.set_yscale("log")
             if i == len(rows) - 1:
                 a.set_xlabel("R$_{out}$ [au]")
             if j == 0:
                 a.set_ylabel("Ṁ [M$_\\odot$/yr]")
     cb = fig.colorbar(im, ax=axs, fraction=0.02, pad=0.01)
-    cb.set_label("log$_{10}$ S/N$_{spiral}$")
-    fig.suptitle("Spiral detectability (C40-8, 1 h, paper PWV, beam mode; thin-disc images): orange p(det) = 0.5 "
-                 "(dashed: at S/N -/+ 25 % model error, verdict not robust between), red hatched: fragments, "
-                 "white dotted: irradiation erases the spiral", fontsize=9)
+    cb.set_label("log$_{10}$ S/N$_{spiral}$ (oracle)")
+    fig.suptitle("Spiral detectability (C40-8, 1 h, paper PWV, beam mode; thin-disc images): solid orange p_blind = 0.5 "
+                 "(the blind search's surrogate, what an observer could claim), white dashed p = 0.5 of the paper-like\n"
+                 "arm check (its calibration on the oracle S/N); red hatched: fragments; white dotted: "
+                 "irradiation erases the spiral. Counts: p >= 0.5 and not fragmenting", fontsize=9)
     fig.savefig(path, dpi=100, bbox_inches="tight")
+    return counts
+
+
+TIMING = ROOT / "figures" / "detect_maps_timing.json"
+
+
+def _merge_timing(new):
+    """Merge into figures/detect_maps_timing.json: each distance's map entry replaced, the rest kept (one
+    process per distance may write it; --figure-only adds the counts)."""
+    old = json.loads(TIMING.read_text()) if TIMING.exists() else {}
+    maps = {**old.get("maps", {}), **new.get("maps", {})}
+    out = {**old, **new, "maps": maps}
+    TIMING.write_text(json.dumps(out, indent=1, default=str))
+    return out
 
 
 def main():
@@ -151,10 +191,13 @@ def main():
     ap.add_argument("--n-sub", type=int, default=None, help="override [detect] n_sub")
     ap.add_argument("--no-costs", action="store_true", help="skip the per-point cost benchmark")
     ap.add_argument("--figure-only", action="store_true", help="redraw figures/detect_maps.png from the HDF5 files")
+    ap.add_argument("--no-figure", action="store_true",
+                    help="skip the figure (several processes running one distance each; redraw with --figure-only)")
     args = ap.parse_args()
     if args.figure_only:
         scans = {d: read_scan(pathlib.Path(args.h5_dir) / f"detect_map_{d:g}pc.h5") for d in args.distances}
-        figure(scans, ROOT / "figures" / "detect_maps.png")
+        counts = figure(scans, ROOT / "figures" / "detect_maps.png")
+        _merge_timing({"counts": counts})
         return print("wrote figures/detect_maps.png")
     over = {}
     if args.pixels_per_bmin is not None:
@@ -163,33 +206,41 @@ def main():
         over["n_sub"] = args.n_sub
     h5dir = pathlib.Path(args.h5_dir)
     h5dir.mkdir(parents=True, exist_ok=True)
-    timing = {"load_start": load_avg(), "maps": {}}
+    timing = {"load_start": load_avg(), "maps": {},
+              "machine": (f"{os.cpu_count()} CPUs, shared (load averages per map under maps.*); serial backend, "
+                          f"one process for the distances {args.distances}")}
     scans = {}
     t_all = time.perf_counter()
     for d in args.distances:
         doc = load(args.n, d, over)
         path = h5dir / f"detect_map_{d:g}pc.h5"
-        t0 = time.perf_counter()
+        t0, c0, l0 = time.perf_counter(), time.process_time(), load_avg()
         rep = run_scan(doc, path, resume=args.resume, overwrite=not args.resume, backend=args.backend,
                        workers=args.workers, progress=True)
         wall = time.perf_counter() - t0
         timing["maps"][f"{d:g}"] = {"points": rep.n_points, "computed": rep.n_computed, "wall_s": wall,
-                                    "load_after": load_avg(), "status": rep.status_counts}
+                                    "cpu_s": time.process_time() - c0, "n": args.n, "load_start": l0,
+                                    "load_after": load_avg(), "status": rep.status_counts,
+                                    "detect_options": {k: doc["detect"][k] for k in ("pixels_per_bmin", "n_sub",
+                                                                                     "arm_check")}}
         print(f"{d:g} pc: {rep.n_computed} points in {wall:.0f} s ({rep.n_computed / max(wall, 1e-9):.2f} points/s), "
               f"status {rep.status_counts}", flush=True)
         scans[d] = read_scan(path)
     timing["total_wall_s"] = time.perf_counter() - t_all
-    figure(scans, ROOT / "figures" / "detect_maps.png")
-    print("wrote figures/detect_maps.png")
+    if not args.no_figure:
+        timing["counts"] = figure(scans, ROOT / "figures" / "detect_maps.png")
+        print("wrote figures/detect_maps.png")
     if not args.no_costs:
         timing["per_point"] = per_point_costs(140.0)
     timing["load_end"] = load_avg()
-    (ROOT / "figures" / "detect_maps_timing.json").write_text(json.dumps(timing, indent=1, default=str))
+    timing = _merge_timing(timing)
     print(f"\nload average at start {timing['load_start']}, end {timing['load_end']} (2-core machine, shared)")
     print(f"{'map':>10s} {'points':>7s} {'wall [s]':>9s} {'points/s':>9s}")
     for d, m in timing["maps"].items():
-        print(f"{d + ' pc':>10s} {m['computed']:7d} {m['wall_s']:9.0f} {m['computed'] / max(m['wall_s'], 1e-9):9.2f}")
-    print(f"{'all':>10s} {sum(m['computed'] for m in timing['maps'].values()):7d} {timing['total_wall_s']:9.0f}")
+        c = m.get("computed", m.get("points", 0))
+        print(f"{d + ' pc':>10s} {c:7d} {m['wall_s']:9.0f} {c / max(m['wall_s'], 1e-9):9.2f}  CPU {m.get('cpu_s', float('nan')):.0f} s")
+    print(f"{'all':>10s} {sum(m.get('computed', m.get('points', 0)) for m in timing['maps'].values()):7d} "
+          f"{timing['total_wall_s']:9.0f}")
     if "per_point" in timing:
         print(f"\n{'band':>8s} {'d/pc':>5s} {'npix':>5s} {'thin 1st':>9s} {'thin warm':>10s} {'+arm chk':>9s} "
               f"{'run 1st':>8s} {'run warm':>9s} {'speed-up':>9s}")
@@ -198,7 +249,7 @@ def main():
                   f"{r['thin_batched_warm_s']:10.3f} {r['thin_batched_arm_check_s']:9.3f} {r['pipeline_run_first_s']:8.1f} "
                   f"{r['pipeline_run_warm_s']:9.2f} {r['pipeline_run_warm_s'] / r['thin_batched_warm_s']:9.0f}x")
     for d, m in timing["maps"].items():
-        rate = m["computed"] / max(m["wall_s"], 1e-9)
+        rate = m.get("computed", m.get("points", 0)) / max(m["wall_s"], 1e-9)
         print(f"cluster projection, {d} pc map: {rate / 1:.2f} points/s on this process (one worker, compile included); "
               f"N workers ~ N x that once each has compiled its image sizes (chunks are independent)")
 

@@ -24,6 +24,10 @@ Four measures, computed per observation:
    per observation mode: beam mode (that file) and uv mode, sampled visibilities imaged and
    CLEANed (``calibration_uv.json``, ``--mode uv``).
 4. **Axisymmetric detection**: peak / sigma of the noise-free observed image, and the flux.
+5. **The blind search's surrogate** for maps (``blind_probability``): p_blind(S/N_spiral) of the
+   full blind search (sgdisc.blind), a per-band table (``calibration_blind.json``, beam mode),
+   gated to 0 where the disc is smaller than the radius at which its arms are resolvable
+   (``blind_resolvable``; docs/detect.md, "The maps' blind-search surrogate").
 
 Image conventions are those of :mod:`sgdisc.observe`: ``image[j, i]`` = [Dec, RA], l (East) =
 -(i - i_c) dx, m (North) = (j - j_c) dx; the disc centre defaults to the array centre
@@ -46,7 +50,8 @@ __all__ = [
     "DiscGeometry", "disc_geometry", "azimuthal_average", "nonaxisymmetric", "beam_noise_power",
     "white_noise_power", "matched_filter_snr", "spiral_signal", "ContrastRings", "contrast_rings",
     "arm_contrast", "spiral_check", "Calibration", "fit_calibration", "load_calibration",
-    "detection_probability", "axisymmetric_detection", "embed_centred", "CALIBRATION_FILE", "CALIBRATION_FILES",
+    "detection_probability", "blind_resolution_radius", "blind_resolvable", "blind_probability", "BLIND_GATE_KEYS",
+    "axisymmetric_detection", "embed_centred", "CALIBRATION_FILE", "CALIBRATION_FILES",
 ]
 
 CALIBRATION_FILE = pathlib.Path(__file__).resolve().parent / "data" / "detect" / "calibration.json"
@@ -324,6 +329,9 @@ class Calibration:
     p: tuple
     source: str = ""
     bands: tuple = ()  # ((freq_ghz, Calibration), ...): per-band fits where the bands' transitions differ
+    # the blind surrogate's resolution gate constants ((name, value), ...; blind_resolvable), from the JSON's
+    # 'resolution_gate'; empty for the oracle tables
+    resolution_gate: tuple = ()
 
     def probability(self, snr, freq_ghz=None):
         """Interpolated in ln S/N from the table (0 below, 1 above its range). With ``freq_ghz``
@@ -351,6 +359,7 @@ class Calibration:
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("bands")
+        d.pop("resolution_gate")  # written by its maker (experiments/blind_calibration.py) with its rule
         if self.bands:
             d["per_band"] = {f"{f:g}": {k: v for k, v in dataclasses.asdict(c).items() if k not in ("bands", "source")}
                              for f, c in self.bands}
@@ -389,8 +398,9 @@ def _read_calibration(path: pathlib.Path) -> Calibration:
     d = json.loads(path.read_text())
     bands = tuple(sorted((float(f), Calibration(snr50=b["snr50"], width=b["width"], snr=tuple(b["snr"]), p=tuple(b["p"])))
                          for f, b in d.get("per_band", {}).items()))
+    gate = tuple(sorted((k, float(v)) for k, v in d.get("resolution_gate", {}).items() if k in BLIND_GATE_KEYS))
     return Calibration(snr50=d["snr50"], width=d["width"], snr=tuple(d["snr"]), p=tuple(d["p"]),
-                       source=d.get("source", ""), bands=bands)
+                       source=d.get("source", ""), bands=bands, resolution_gate=gate)
 
 
 def load_calibration(path=None, mode: str = "beam") -> Calibration | None:
@@ -421,6 +431,67 @@ def detection_probability(snr, calibration: Calibration | None = None, mode: str
     if cal is None:
         raise ValueError("calibration: no calibration table; run experiments/detect_calibration.py")
     return cal.probability(snr, freq_ghz)
+
+
+# ------------------------------------------------------------- the blind search's surrogate
+# the gate's constants as experiments/blind_calibration.py stored them with the table (calibration_blind.json,
+# 'resolution_gate'): the map's spiral m = 10, b = 0.38 (Hall et al. 2016 Eq. 9), blind.make_bank's
+# min_wavelength_beams = 2, and min_window_fwhm = 0 (chosen on the calibration sample, docs/detect.md)
+BLIND_GATE_KEYS = ("m", "b", "min_wavelength_beams", "min_window_fwhm")
+
+
+def blind_resolution_radius(fwhm_arcsec, m=10.0, b=0.38, min_wavelength_beams: float = 2.0):
+    """r_res [arcsec]: the radius beyond which the spiral's arm spacing perpendicular to the arms,
+    2 pi r sin(p) / m with p = atan|b|, is at least ``min_wavelength_beams`` beam FWHM
+    (sgdisc.blind.make_bank's resolution criterion, docs/detect.md section 5):
+
+        r_res = min_wavelength_beams FWHM m / (2 pi sin p)     (9.0 FWHM for m = 10, b = 0.38)."""
+    sin_p = np.sin(np.arctan(np.abs(np.asarray(b, dtype=np.float64))))
+    return min_wavelength_beams * np.asarray(fwhm_arcsec, dtype=np.float64) * np.asarray(m, np.float64) / (
+        2.0 * np.pi * sin_p)
+
+
+def blind_resolvable(r_edge_au, distance_pc, fwhm_arcsec, m=10.0, b=0.38, min_wavelength_beams: float = 2.0,
+                     min_window_fwhm: float = 0.0):
+    """The blind surrogate's resolution gate (docs/detect.md, "The maps' blind-search surrogate"):
+    True where the disc edge lies beyond the resolvable radius,
+
+        r_edge / d - r_res >= min_window_fwhm FWHM,   r_res = blind_resolution_radius(FWHM, m, b),
+
+    with FWHM = sqrt(bmaj bmin) [arcsec] of the observation's own beam and d its own distance
+    (arrays broadcast). A disc that fails it is never detected by the full blind search at any
+    S/N (its m-armed spiral is tighter than the bank's templates everywhere inside r_edge)."""
+    d = np.asarray(distance_pc, dtype=np.float64)
+    fwhm = np.asarray(fwhm_arcsec, dtype=np.float64)
+    if not (np.all(d > 0) and np.all(fwhm > 0)):
+        raise ValueError("distance_pc and fwhm_arcsec must be > 0")
+    r_res = blind_resolution_radius(fwhm, m, b, min_wavelength_beams)
+    return np.asarray(r_edge_au, dtype=np.float64) / d - r_res >= min_window_fwhm * fwhm
+
+
+def blind_probability(snr, freq_ghz, r_edge_au, distance_pc, fwhm_arcsec, m=None, b=None,
+                      calibration: Calibration | None = None):
+    """p_blind: the surrogate of the full blind search (sgdisc.blind) for a stored oracle S/N_spiral,
+
+        p_blind = p(S/N_spiral) of the band's blind table   where blind_resolvable(r_edge, d, FWHM, m, b),
+                = 0                                          elsewhere,
+
+    the table ``load_calibration(mode="blind")`` (beam mode; experiments/blind_calibration.py;
+    docs/detect.md, "The maps' blind-search surrogate") and the gate constants stored with it
+    (``m``, ``b`` default to the stored m = 10, b = 0.38; pass the disc's own to gate another
+    spiral, an extrapolation: the table was fitted for m = 10 at 140 pc). FWHM = sqrt(bmaj bmin)
+    [arcsec] and d [pc] are the observation's own. NaN S/N gives NaN. Arrays broadcast."""
+    cal = calibration if calibration is not None else load_calibration(mode="blind")
+    if cal is None:
+        raise ValueError("calibration: no blind-search calibration table; run experiments/blind_calibration.py")
+    gate = dict(cal.resolution_gate)
+    kw = {k: gate[k] for k in ("min_wavelength_beams", "min_window_fwhm") if k in gate}
+    m = gate.get("m", 10.0) if m is None else m
+    b = gate.get("b", 0.38) if b is None else b
+    snr = np.asarray(snr, dtype=np.float64)
+    ok = blind_resolvable(r_edge_au, distance_pc, fwhm_arcsec, m=m, b=b, **kw)
+    p = np.asarray(cal.probability(np.nan_to_num(snr), freq_ghz), dtype=np.float64)
+    return np.where(np.isfinite(snr), np.where(ok, p, 0.0), np.nan)
 
 
 # -------------------------------------------------------------------------- axisymmetric

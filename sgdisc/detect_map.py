@@ -7,7 +7,8 @@ beam mode) a batch of disc parameters (Mdot, R_out, T_irr, M*, ...) goes through
     solution I = B_nu(T(R)) [1 - exp(-kappa f Sigma(R, phi)/cos i)]) -> beam mode
     ((sky x PB) * beam + beam-correlated noise, sgdisc.observe.make_beam_observer) ->
     S/N_spiral (sgdisc.detect.spiral_signal / matched_filter_snr / beam_noise_power),
-    peak/sigma, fluxes, p(detected) from the stored calibration, and the arm check on the noisy
+    peak/sigma, fluxes, p(detected) from the stored calibrations (the oracle arm-check table and
+    the blind search's surrogate, detect.blind_probability), and the arm check on the noisy
     image (sgdisc.detect.contrast_rings / spiral_check)
 
 with the same definitions as ``sgdisc.pipeline.run`` in beam mode. The per-disc image and
@@ -39,7 +40,7 @@ that another threshold can be applied.
 
     scene = make_map_scene(680.0, 140.0)
     out = detect_batch(scene, mdot_msun_yr=[2.8e-7, 1e-7], r_out_au=[100.0, 100.0])
-    out["snr_spiral"], out["p_detect_spiral"], out["spiral_erased"]
+    out["snr_spiral"], out["p_detect_spiral"], out["p_detect_blind"], out["spiral_erased"]
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ ERASED_MASS_FRACTION = 0.5
 NPIX_LADDER = (32, 40, 48, 64, 80, 96, 128, 160, 200, 256, 320, 400, 500, 640, 800, 1000, 1280, 1600, 2000,
                2500, 3200, 4000, 5000, 6400)
 
-QUANTITIES = ("snr_spiral", "p_detect_spiral", "peak_snr", "rms_jy_beam", "flux_model_jy", "flux_recovered_jy",
+QUANTITIES = ("snr_spiral", "p_detect_spiral", "p_detect_blind", "peak_snr", "rms_jy_beam", "flux_model_jy", "flux_recovered_jy",
               "arm_detected", "arm_fraction", "disc_mass_msun", "fragments", "r_edge_au", "alpha_grav_max",
               "irradiated_mass_fraction", "spiral_erased")
 
@@ -362,7 +363,7 @@ def _disc_flags(prof):
 def detect_batch(scene: MapScene, mdot_msun_yr, r_out_au, t_irr_k=0.0, *, mstar_msun=1.0, r_in_au=1.0,
                  alpha_visc=0.01, m=10, a_au=13.5, b=0.38, a_max_um=2000.0, dust_to_gas=0.01, preset="physical",
                  n_radii=256, star=None, amplitude="alpha", seeds=None, arm_check=True, batch_size=None,
-                 profile=None, calibration=None, exact_axi=True) -> dict:
+                 profile=None, calibration=None, calibration_blind=None, exact_axi=True) -> dict:
     """Detectability of a batch of discs in one scene (beam mode); arrays (B,) per quantity.
 
     Parameters broadcast to the batch (plain units: Msun/yr, au, K, Msun, um). ``star``: a
@@ -373,6 +374,15 @@ def detect_batch(scene: MapScene, mdot_msun_yr, r_out_au, t_irr_k=0.0, *, mstar_
     ``exact_axi``: subtract the axisymmetric (A = 0) image, rendered on the same sub-pixels,
     before the azimuthal average (removes the sampling leak; pipeline.run does the same, so the two
     agree: tests/test_detect_paths.py; False: eq. (1) of the image itself, without it).
+
+    Two verdicts from the same oracle S/N_spiral (the matched filter of the true spiral: an upper
+    bound on the significance): ``p_detect_spiral``, the calibration of the paper-like arm check on
+    the noisy image (docs/detect.md section 3; ``calibration``, default the beam table); and
+    ``p_detect_blind``, the blind search's surrogate (``detect.blind_probability``;
+    ``calibration_blind``, default ``load_calibration(mode="blind")``): the band's p_blind(S/N)
+    where the disc edge lies beyond r_res = 2 FWHM m / (2 pi sin p) (docs/detect.md, "The maps'
+    blind-search surrogate"), else 0, with FWHM = sqrt(bmaj bmin) of this scene's beam, d its
+    distance, and the disc's own m and b. NaN where no blind table is stored.
     Returns QUANTITIES plus ``status`` (0 ok, 1 no disc)."""
     from .disc import solve_disc_cgs
 
@@ -401,6 +411,12 @@ def detect_batch(scene: MapScene, mdot_msun_yr, r_out_au, t_irr_k=0.0, *, mstar_
     res = {k: out[k] for k in ("snr_spiral", "peak_snr", "flux_model_jy", "flux_recovered_jy")}
     res["p_detect_spiral"] = (np.asarray(cal.probability(res["snr_spiral"], scene.freq_ghz)) if cal is not None
                               else np.full(B, np.nan))
+    cal_b = calibration_blind if calibration_blind is not None else detect.load_calibration(mode="blind")
+    fwhm = float(np.sqrt(scene.beam.bmaj * scene.beam.bmin))
+    bc_f = lambda x: np.broadcast_to(np.asarray(x, np.float64), (B,))  # noqa: E731
+    res["p_detect_blind"] = (detect.blind_probability(res["snr_spiral"], scene.freq_ghz, flags["r_edge_au"],
+                                                      scene.distance_pc, fwhm, m=bc_f(m), b=bc_f(b), calibration=cal_b)
+                             if cal_b is not None else np.full(B, np.nan))
     res["rms_jy_beam"] = np.full(B, scene.rms_jy_beam)
     res["arm_detected"] = np.zeros(B, bool)
     res["arm_fraction"] = np.full(B, np.nan)

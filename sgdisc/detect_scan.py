@@ -152,7 +152,7 @@ def _batched_points(points, options, todo, prof, flags, vals, status, model_err)
                 star=star, amplitude=sp["amplitude"], seeds=int(options["seed"]) + np.asarray(points["index"])[sel],
                 arm_check=bool(options["arm_check"]), batch_size=G if G > 1 else None)
             k = len(part)
-            for q in ("snr_spiral", "p_detect_spiral", "peak_snr", "rms_jy_beam", "flux_model_jy",
+            for q in ("snr_spiral", "p_detect_spiral", "p_detect_blind", "peak_snr", "rms_jy_beam", "flux_model_jy",
                       "flux_recovered_jy", "arm_detected", "arm_fraction"):
                 vals[q][part] = r[q][:k]
             status[part] = np.where((r["status"][:k] == 0) & ~r["resolved"][:k], DETECT_NOT_RESOLVED, r["status"][:k])
@@ -175,6 +175,7 @@ def _run_points(points, options, todo, vals, status, model_err) -> np.ndarray:
         uv_point[i] = o["mode"] == "uv"
         vals["snr_spiral"][i] = o["snr_spiral"]
         vals["p_detect_spiral"][i] = np.nan if o["p_detect_spiral"] is None else o["p_detect_spiral"]
+        vals["p_detect_blind"][i] = _blind_surrogate(o, s, points, i)
         for q in ("peak_snr", "rms_jy_beam", "flux_model_jy", "flux_recovered_jy"):
             vals[q][i] = o[q]
         vals["arm_detected"][i] = o["spiral_check_noisy"]["detected"]
@@ -185,6 +186,21 @@ def _run_points(points, options, todo, vals, status, model_err) -> np.ndarray:
         rng = o.get("snr_spiral_model_range")
         model_err[i] = (rng[1] / o["snr_spiral"] - 1.0) if (rng and o["snr_spiral"] > 0) else 0.0
     return uv_point
+
+
+def _blind_surrogate(o, s, points, i) -> float:
+    """p_detect_blind of a pipeline.run point: detect.blind_probability with the observation's own
+    beam, distance and r_edge (beam mode only: the surrogate was calibrated there; NaN in uv mode
+    or without a blind table)."""
+    from . import detect as _det
+
+    cal_b = _det.load_calibration(mode="blind")
+    if cal_b is None or o["mode"] != "beam" or not np.isfinite(o["snr_spiral"]):
+        return np.nan
+    bmaj, bmin = o["beam_arcsec"]
+    return float(_det.blind_probability(o["snr_spiral"], float(points["freq_ghz"][i]), s["disc"]["r_edge_au"],
+                                        float(points["distance_pc"][i]), float(np.sqrt(bmaj * bmin)),
+                                        m=float(points["m"][i]), calibration=cal_b))
 
 
 def _model_range(vals, model_err, uv_point, freq_ghz) -> None:
@@ -231,7 +247,12 @@ def _detect_map_scene(freq, dpc, pix, npix, options):
 # --------------------------------------------------------------- the set, registered
 DETECT_QUANTITIES = (
     _scan.Quantity("snr_spiral", "", "float64", "matched-filter S/N of the spiral (docs/detect.md eq. 2)"),
-    _scan.Quantity("p_detect_spiral", "", "float64", "detection probability from the stored calibration"),
+    _scan.Quantity("p_detect_spiral", "", "float64",
+                   "p(detected) of the paper-like arm check on the noisy image, calibrated on the oracle S/N_spiral "
+                   "(docs/detect.md section 3)"),
+    _scan.Quantity("p_detect_blind", "", "float64",
+                   "the blind search's surrogate p_blind(S/N_spiral), 0 where the arms are unresolvable "
+                   "(detect.blind_probability; beam mode; docs/detect.md)"),
     _scan.Quantity("p_detect_model_lo", "", "float64",
                    "p(detected) at S/N_spiral x (1 - model error): 25 % for semi-analytic temperatures (docs/fidelity.md)"),
     _scan.Quantity("p_detect_model_hi", "", "float64", "p(detected) at S/N_spiral x (1 + model error)"),

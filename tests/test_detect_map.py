@@ -140,7 +140,7 @@ seed = 5
         pix, npix = dm.map_grid(345.0, 50.0, R, **KW)
         sc = dm.make_map_scene(345.0, 50.0, pixel_arcsec=pix, npix=npix, **KW)
         r = dm.detect_batch(sc, None, None, profile=prof, m=4, star=STAR, seeds=[5 + i])
-        for q in ("snr_spiral", "peak_snr", "flux_model_jy", "flux_recovered_jy", "arm_fraction"):
+        for q in ("snr_spiral", "p_detect_blind", "peak_snr", "flux_model_jy", "flux_recovered_jy", "arm_fraction"):
             assert s[f"detect/{q}"][i] == pytest.approx(r[q][0], rel=1e-9), q
 
 
