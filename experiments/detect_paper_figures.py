@@ -11,14 +11,19 @@ paper PWV, seed 0) at Mdot = 2.8e-7, 1e-7, 5e-8 Msun/yr, run through ``sgdisc.pi
     radius, or with ``--row3 diff`` the trapped-minus-mixed sky-model difference).
 
 Panels: the restored noisy observation (obs_<band>.fits) in mJy/beam, white contours at 3 sigma
-multiples (``pipeline._contour_levels``), title with S/N_spiral, p(detected), peak/sigma and the arm
-check (docs/detect.md sections 1-3), the restoring beam in the lower left corner (drawn enlarged, and
-so labelled, where the true beam would be smaller than 2.5 % of the panel). Prints a table and the
-paper's verdicts beside ours; writes figures/detect_paper_figures.json (every number, each run's wall
-time and fidelity choices).
+multiples (``pipeline._contour_levels``), the restoring beam in the lower left corner (drawn enlarged,
+and so labelled, where the true beam would be smaller than 2.5 % of the panel); titles with the oracle
+upper bound (S/N_spiral, p(detected), peak/sigma, the arm check: docs/detect.md sections 1-3) and the
+blind search's verdict (FAP, p_detected, best m: section 5) with the claim an observer could make from
+it. No residual-map row: pipeline.run writes the residual (image minus axisymmetric model) only into
+its preview PNG, not as FITS. Prints a table (paper verdict, oracle, arm check, blind statistic, FAP,
+detected, p_detected +- error, best m / pitch) and the paper's verdicts beside both of ours; writes
+figures/detect_paper_figures.json (every number, the blind blocks, each run's wall time and fidelity
+choices).
 
     python3 experiments/detect_paper_figures.py [--fig 6.9|7.1|both] [--fidelity auto|max]
                                                 [--row3 contrast|diff] [--stretch linear|asinh]
+                                                [--runs DIR] [--n-null N] [--n-real N]
 """
 
 from __future__ import annotations
@@ -45,32 +50,172 @@ VMIN_SIGMA = 5.0  # colour scales start at max(image minimum, -5 sigma)
 BEAM_MIN_FRAC = 0.025  # beams smaller than this fraction of the panel width are drawn enlarged
 
 
+# ------------------------------------------------------------------------- the blind verdict (docs/detect.md 5)
+DEFAULT_BLIND_SIZES = (200, 100)  # [detect] n_null, n_real of pipeline.validate_config
+
+
+def fap_text(b) -> str:
+    """The blind search's false-alarm probability as the summary gives it: "< 1e-12" where the Gumbel
+    tail fell below blind.FAP_FLOOR (method "gumbel-floor": only "far beyond the null"), else 2 digits."""
+    if b is None or b.get("false_alarm_probability") is None:
+        return "-"
+    fap = b["false_alarm_probability"]
+    return f"< {fap:.0e}" if "gumbel-floor" in b.get("method", "") else f"{fap:.2g}"
+
+
+def blind_short(b) -> str:
+    """One short line for a panel title: "blind: FAP < 1e-12, p=1.00 (m=10)" or "blind: not detected, FAP 0.3"."""
+    if b is None:
+        return "blind: off"
+    if b.get("status") != "ok":
+        return f"blind: {b.get('status')}"
+    p = b.get("p_detected")
+    ps = "" if p is None else f", p={p:.2f}"
+    sizes = ("" if (b.get("n_null"), b.get("n_real")) == DEFAULT_BLIND_SIZES
+             else f" [n {b['n_null']}/{b['n_real']}]")
+    if b["detected"]:
+        return f"blind: FAP {fap_text(b)}{ps} (m={b['best_m']}){sizes}"
+    return f"blind: not detected, FAP {fap_text(b)}{ps}{sizes}"
+
+
+def observer_claim(o) -> str:
+    """The verdict an observer could claim from this observation (the blind search's, not the oracle's):
+    "spirals detected" where its FAP passes the 3-sigma threshold, with "(in most realisations)" or
+    "(this realisation only: p_detected < 0.5)"; else "no spiral detection"; "arms not resolved" where no
+    template of the bank resolves the disc."""
+    b = o.get("blind")
+    if b is None:
+        return "no blind search (oracle only)"
+    if b.get("status") != "ok":
+        return "arms not resolved: no claim"
+    p = b.get("p_detected")
+    if b["detected"]:
+        return "spirals detected" + ("" if p is None else (" (robust)" if p >= 0.5 else " (lucky: p<0.5)"))
+    return "no spiral detection" + ("" if p is None or p < 0.5 else " (unlucky: p>=0.5)")
+
+
+def blind_row(o) -> dict:
+    """The blind block's numbers for a table row / the JSON (None where the search is off)."""
+    b = o.get("blind")
+    if b is None:
+        return {"blind_statistic": None, "blind_fap": None, "blind_fap_text": "-", "blind_detected": None,
+                "blind_p_detected": None, "blind_p_detected_error": None, "blind_best_m": None,
+                "blind_best_pitch_deg": None, "observer_claim": observer_claim(o)}
+    t = b.get("best_template") or {}
+    return {"blind_statistic": b.get("statistic"), "blind_fap": b.get("false_alarm_probability"),
+            "blind_fap_text": fap_text(b), "blind_detected": bool(b["detected"]),
+            "blind_p_detected": b.get("p_detected"), "blind_p_detected_error": b.get("p_detected_error"),
+            "blind_best_m": b.get("best_m"), "blind_best_pitch_deg": t.get("pitch_deg"),
+            "blind_n_null": b.get("n_null"), "blind_n_real": b.get("n_real"), "blind_status": b.get("status"),
+            "observer_claim": observer_claim(o)}
+
+
+BLIND_NOTE = ("blind: the observer's spiral search (FAP of this observation against a spiral-free null; detected at "
+              "FAP ≤ 1.35e-3;\np = p_detected over noise realisations, robust: p ≥ 0.5; [n a/b]: n_null/n_real where not "
+              "200/100). Simulated thermal noise only; disc centre, inclination and PA known")
+# (* after p_det: the blind search ran with other n_null / n_real than the defaults; the JSON has them)
+TABLE_HDR = (f"{'oracle S/N,p [ub]':>17s} {'arms':>4s} {'blind':>6s} {'FAP':>8s} {'det':>3s} "
+             f"{'p_det±err':>10s} {'m/pitch':>9s}  observer claim")
+
+
+def table_cells(o) -> str:
+    """The oracle (upper bound), arm check and blind columns of a printed table row."""
+    p = o["p_detect_spiral"]
+    orc = f"{o['snr_spiral']:.3g}, {('-' if p is None else f'{p:.2f}')}"
+    chk = o["spiral_check_noisy"]
+    r = blind_row(o)
+    st = "-" if r["blind_statistic"] is None else f"{r['blind_statistic']:.3g}"
+    det = "-" if r["blind_detected"] is None else ("yes" if r["blind_detected"] else "no")
+    pd = ("-" if r["blind_p_detected"] is None else
+          f"{r['blind_p_detected']:.2f}±{(r['blind_p_detected_error'] or 0.0):.2f}"
+          + ("" if (r.get("blind_n_null"), r.get("blind_n_real")) == DEFAULT_BLIND_SIZES else "*"))
+    mp = ("-" if r["blind_best_m"] is None else
+          f"{r['blind_best_m']}/{r['blind_best_pitch_deg']:+.1f}°" if r["blind_best_pitch_deg"] is not None
+          else f"{r['blind_best_m']}")
+    return (f"{orc:>17s} {('yes' if chk['detected'] else 'no'):>4s} {st:>6s} {r['blind_fap_text']:>8s} {det:>3s} "
+            f"{pd:>10s} {mp:>9s}  {r['observer_claim']}")
+
+
+def paper_verdict(mdot, dpc, band, dust, two_band=True) -> str:
+    """What Hall et al. (2016) / Hall (2018) say about this disc, as docs/detect.md records it ("-" where
+    they name no verdict for it; the 680-vs-220 GHz comparison only for a run with both bands)."""
+    if dust == "trapped" and dpc == 140.0 and band == "220GHz":
+        return "detectable (H18)" if np.isclose(mdot, 5e-8) else "-"
+    if dust == "mixed" and dpc == 50.0 and band == "220GHz" and np.isclose(mdot, 2.8e-7):
+        return "detectable (H16)"
+    if dust == "mixed" and dpc == 140.0 and band == "220GHz" and np.isclose(mdot, 5e-8):
+        return "not detect. (H18)"
+    if dust == "mixed" and dpc == 140.0 and two_band:
+        return "680 > 220 (H16)"
+    return "-"
+
+
 def _tag(mdot, dpc, freqs, trapping):
     return f"mdot{mdot:.2g}_{dpc:g}pc_{'+'.join(f'{f:g}' for f in freqs)}GHz_{'trap' if trapping else 'mixed'}"
 
 
-def one_run(mdot, dpc, freqs, trapping, fidelity, tmp):
-    """One pipeline.run; returns a record with the summary numbers and the images (or the error)."""
+def scene_doc(mdot, dpc, freqs, trapping, fidelity, detect=None):
+    """The config document of one paper disc (``detect``: optional [detect] overrides, e.g. n_null)."""
     doc = {"fidelity": fidelity, "seed": 0, "disc": {"mdot_msun_yr": mdot},
            "scene": {"distance_pc": dpc, "freq_ghz": list(freqs)}, "dust": {"trapping": trapping}}
+    if detect:
+        doc["detect"] = dict(detect)
+    return doc
+
+
+def _same_scene(a, b, loose):
+    """Configs equal; with ``loose``, up to the blind search's sample sizes ([detect] n_null, n_real)."""
+    if not loose:
+        return a == b
+    strip = lambda c: {**c, "detect": {k: v for k, v in c.get("detect", {}).items() if k not in ("n_null", "n_real")}}
+    return strip(a) == strip(b)
+
+
+def run_scene(doc, out, loose=False):
+    """pipeline.run(doc) into ``out``, or the summary already there when it was run with the same
+    (validated) config -- so that a kept --runs folder is not recomputed. Returns (summary, info):
+    info = {reused, wall_s, loadavg_start, loadavg_end} (the run's own wall time and 1-min load
+    averages, kept in out/script_run.json; a read-back run without that file gets the pipeline's total).
+    ``loose``: also read back a kept run that differs only in [detect] n_null / n_real (its blind block
+    records the sizes it used)."""
+    import os
+
+    cfg = pipeline.validate_config(doc)
+    out = pathlib.Path(out)
+    f, fi = out / "summary.json", out / "script_run.json"
+    if f.exists():
+        old = json.loads(f.read_text())
+        if _same_scene(old.get("config"), json.loads(json.dumps(cfg, default=pipeline._json_default)), loose):
+            info = json.loads(fi.read_text()) if fi.exists() else {"wall_s": old["timings_s"].get("total")}
+            return old, {**info, "reused": True}
+    # (pipeline.run no longer refuses a grid over choose_grid's cell limit: thin runs write model.h5
+    # on the arm-resolving grid, 3D runs coarsen the cells to the finest that fits; recorded in
+    # fidelity.choices.grid_beam_au)
+    l0, t0 = os.getloadavg()[0], time.perf_counter()
+    s = pipeline.run(cfg, out_dir=out, previews=False, log=None)
+    info = {"wall_s": time.perf_counter() - t0, "loadavg_start": l0, "loadavg_end": os.getloadavg()[0]}
+    fi.write_text(json.dumps(info))
+    return s, {**info, "reused": False}
+
+
+def one_run(mdot, dpc, freqs, trapping, fidelity, tmp, detect=None, loose=False):
+    """One pipeline.run; returns a record with the summary numbers and the images (or the error)."""
+    doc = scene_doc(mdot, dpc, freqs, trapping, fidelity, detect)
     tag = _tag(mdot, dpc, freqs, trapping)
     rec = {"tag": tag, "mdot": mdot, "distance_pc": dpc, "freq_ghz": list(freqs),
            "dust": "trapped" if trapping else "mixed", "fidelity": fidelity, "config": doc}
     out = pathlib.Path(tmp) / tag
     t0 = time.perf_counter()
     try:
-        cfg = pipeline.validate_config(doc)
-        # (pipeline.run no longer refuses a grid over choose_grid's cell limit: thin runs write model.h5
-        # on the arm-resolving grid, 3D runs coarsen the cells to the finest that fits; recorded in
-        # fidelity.choices.grid_beam_au)
-        s = pipeline.run(cfg, out_dir=out, previews=False, log=None)
+        s, info = run_scene(doc, out, loose)
     except Exception as exc:  # keep going: one failed run leaves an empty panel, not an empty figure
         rec["wall_s"] = time.perf_counter() - t0
         rec["error"] = f"{type(exc).__name__}: {exc}"
         print(f"  {tag}: FAILED after {rec['wall_s']:.0f} s: {rec['error']}", flush=True)
         traceback.print_exc()
         return rec
-    rec["wall_s"] = time.perf_counter() - t0
+    rec["wall_s"] = info["wall_s"]
+    rec["run_info"] = info
     rec["timings_s"] = s["timings_s"]
     rec["fidelity_choices"] = {k: v.get("value") for k, v in s["fidelity"]["choices"].items()}
     rec["disc"] = s["disc"]
@@ -84,7 +229,7 @@ def one_run(mdot, dpc, freqs, trapping, fidelity, tmp):
         rec["observations"][band] = {k: o[k] for k in (
             "mode", "rms_jy_beam", "peak_snr", "peak_jy_beam", "snr_spiral", "snr_spiral_raw", "p_detect_spiral",
             "spiral_check_noisy", "spiral_check_noiseless", "flux_model_jy", "flux_recovered_jy", "beam_arcsec",
-            "beam_pa_deg", "pwv_mm")}
+            "beam_pa_deg", "pwv_mm", "blind")}
         rms = o["rms_jy_beam"]  # how much of the restored field is structure rather than noise
         rec["observations"][band]["restored_field"] = {
             "frac_above_3sigma": float(np.mean(obs > 3 * rms)), "frac_below_minus3sigma": float(np.mean(obs < -3 * rms)),
@@ -165,10 +310,22 @@ def _panel(ax, fig, rec, band, dpc, stretch, label):
     if k > 1:
         ax.text(xy[0] - 0.1 * half, xy[1], f"beam ×{k:.0f}", color="c", fontsize=6, va="center", ha="left")
     ax.tick_params(labelsize=6)
+    ax.set_title(panel_title(label, o), fontsize=7)
+
+
+def panel_title(label, o) -> str:
+    """Three lines: the scene; the oracle upper bound (S/N_spiral, p, peak/sigma, arm check); the blind
+    search and the verdict an observer could claim."""
     p = o["p_detect_spiral"]
     chk = o["spiral_check_noisy"]
-    ax.set_title(f"{label}\nS/N$_{{sp}}$ {o['snr_spiral']:.3g}, p {('-' if p is None else f'{p:.2f}')}, "
-                 f"peak/σ {o['peak_snr']:.3g}, arms {'yes' if chk['detected'] else 'no'}", fontsize=7)
+    return (f"{label}\noracle (upper bound): S/N$_{{sp}}$ {o['snr_spiral']:.3g}, p {('-' if p is None else f'{p:.2f}')}, "
+            f"peak/σ {o['peak_snr']:.3g}, arms {'yes' if chk['detected'] else 'no'}\n"
+            + _join_short(blind_short(o.get('blind')), f"→ {observer_claim(o)}"))
+
+
+def _join_short(a, b, width=64):
+    """a and b on one title line, or on two where together they would overflow a panel."""
+    return f"{a} {b}" if len(a) + len(b) < width else f"{a}\n{b}"
 
 
 def plot_fig6_9(recs, path, stretch):
@@ -185,8 +342,8 @@ def plot_fig6_9(recs, path, stretch):
             if r == len(rows) - 1:
                 ax[r, c].set_xlabel("ΔRA [arcsec]", fontsize=7)
     fig.suptitle("Hall et al. (2016) Fig. 6.9 remade: R = 100 au, m = 10, well-mixed dust, C40-8 1 h, "
-                 f"50 vs 140 pc (sgdisc fidelity {_fid(recs)}; white contours: 3σ multiples)", fontsize=9)
-    fig.tight_layout(rect=(0, 0, 1, 0.985))
+                 f"50 vs 140 pc (sgdisc fidelity {_fid(recs)}; white contours: 3σ multiples)\n{BLIND_NOTE}", fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.965))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -249,8 +406,9 @@ def plot_fig7_1(recs, path, stretch, row3):
                 a.set_ylabel("arm / interarm intensity", fontsize=7)
         a.tick_params(labelsize=6)
     fig.suptitle("Hall (2018) Fig. 7.1 remade: well-mixed vs Stokes-trapped dust, R = 100 au, m = 10, 140 pc, "
-                 f"220 GHz, C40-8 1 h (sgdisc fidelity {_fid(recs)}; white contours: 3σ multiples)", fontsize=9)
-    fig.tight_layout(rect=(0, 0, 1, 0.985))
+                 f"220 GHz, C40-8 1 h (sgdisc fidelity {_fid(recs)}; white contours: 3σ multiples)\n{BLIND_NOTE}",
+                 fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.965))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -260,6 +418,32 @@ def _fid(recs):
 
 
 # ------------------------------------------------------------------------------------------- main
+def add_run_args(ap):
+    """--runs (keep the run folders; reuse them) and the blind search's sample sizes."""
+    ap.add_argument("--runs", type=pathlib.Path, default=None,
+                    help="keep each run's folder here (summary.json, FITS); a run already there with the same "
+                         "config is read back, not repeated (default: a temporary folder)")
+    ap.add_argument("--n-null", type=int, default=None, help="[detect] n_null override (default: the config's, 200)")
+    ap.add_argument("--n-real", type=int, default=None, help="[detect] n_real override (default: the config's, 100)")
+    ap.add_argument("--reuse-any-blind-size", action="store_true",
+                    help="with --runs: read back a kept run whose config differs only in n_null / n_real (the "
+                         "n_null / n_real overrides then apply to the runs still to do; each row shows its sizes)")
+
+
+def detect_overrides(args):
+    return {k: v for k, v in (("n_null", args.n_null), ("n_real", args.n_real)) if v is not None}
+
+
+def runs_dir(path):
+    """A context manager yielding the folder the runs go to: ``path`` (created) or a temporary one."""
+    import contextlib
+
+    if path is None:
+        return tempfile.TemporaryDirectory()
+    path.mkdir(parents=True, exist_ok=True)
+    return contextlib.nullcontext(str(path))
+
+
 def _rows(recs, keys):
     out = []
     for key in keys:
@@ -268,24 +452,25 @@ def _rows(recs, keys):
             continue
         for band, o in rec["observations"].items():
             out.append({"mdot": rec["mdot"], "distance_pc": rec["distance_pc"], "band": band, "dust": rec["dust"],
-                        "run": rec["tag"], **o})
+                        "run": rec["tag"],
+                        "paper_verdict": paper_verdict(rec["mdot"], rec["distance_pc"], band, rec["dust"],
+                                                       len(rec["freq_ghz"]) > 1),
+                        **o, **blind_row(o)})
     return out
 
 
 def _print_table(rows):
-    hdr = (f"{'Mdot':>8s} {'d/pc':>5s} {'band':>7s} {'dust':>8s} {'mode':>4s} {'rms/uJy':>8s} {'peak/s':>7s} "
-           f"{'S/N_sp':>7s} {'p_det':>6s} {'arm chk':>7s} {'frac':>5s}  run")
-    print(hdr)
+    print(f"{'Mdot':>8s} {'d/pc':>5s} {'band':>7s} {'dust':>7s} {'mode':>4s} {'rms/uJy':>7s} {'peak/s':>6s} "
+          f"{'paper':>17s} " + TABLE_HDR)
     for o in rows:
-        p = o["p_detect_spiral"]
-        print(f"{o['mdot']:8.2g} {o['distance_pc']:5g} {o['band']:>7s} {o['dust']:>8s} {o['mode']:>4s} "
-              f"{o['rms_jy_beam'] * 1e6:8.3g} {o['peak_snr']:7.3g} {o['snr_spiral']:7.3g} "
-              f"{('-' if p is None else f'{p:.2f}'):>6s} {('yes' if o['spiral_check_noisy']['detected'] else 'no'):>7s} "
-              f"{o['spiral_check_noisy']['fraction']:5.2f}  {o['run']}")
+        print(f"{o['mdot']:8.2g} {o['distance_pc']:5g} {o['band']:>7s} {o['dust']:>7s} {o['mode']:>4s} "
+              f"{o['rms_jy_beam'] * 1e6:7.3g} {o['peak_snr']:6.3g} {o['paper_verdict']:>17s} " + table_cells(o))
 
 
 def _verdicts(recs):
-    """The paper's qualitative verdicts beside sgdisc's (detected: p >= 0.5 or the arm check)."""
+    """The paper's qualitative verdicts beside sgdisc's: the oracle's (upper bound: detected where p >= 0.5
+    or the arm check says yes; "sgdisc", "agrees") and the blind search's (what an observer could claim:
+    detected where FAP <= 1.35e-3 in this observation; "blind", "blind_agrees")."""
     out = []
 
     def obs(key, band="220GHz"):
@@ -298,21 +483,56 @@ def _verdicts(recs):
         return det, (f"S/N_spiral {o['snr_spiral']:.3g}, p {('-' if p is None else f'{p:.2f}')}, arm check "
                      f"{'yes' if o['spiral_check_noisy']['detected'] else 'no'}")
 
+    def bword(o):
+        b = o.get("blind")
+        det = bool(b is not None and b.get("detected"))
+        return det, blind_short(b).replace("blind: ", "") + (
+            "" if b is None or b.get("statistic") is None else f", statistic {b['statistic']:.3g}")
+
     o50 = obs((2.8e-7, 50.0, BANDS, False))
     if o50 is not None:
         det, txt = word(o50)
+        bdet, btxt = bword(o50)
         o140 = obs((2.8e-7, 140.0, BANDS, False))
         extra = f" (140 pc: {word(o140)[1]})" if o140 is not None else ""
+        bextra = f" (140 pc: {bword(o140)[1]})" if o140 is not None else ""
         out.append({"paper": "Hall et al. 2016: at 50 pc the 2.8e-7 disc's spirals are detectable at 220 GHz",
-                    "sgdisc": txt + extra, "agrees": bool(det)})
+                    "sgdisc": txt + extra, "agrees": bool(det), "blind": btxt + bextra, "blind_agrees": bdet})
     om, ot = obs((5e-8, 140.0, (220.0,), False)), obs((5e-8, 140.0, (220.0,), True))
     if om is not None and ot is not None:
         dm, tm = word(om)
         dt, tt = word(ot)
+        bm, btm = bword(om)
+        bt, btt = bword(ot)
         out.append({"paper": "Hall 2018: Stokes trapping makes the 5e-8 disc's spirals detectable at 220 GHz (140 pc)",
                     "sgdisc": f"mixed: {tm}; trapped: {tt}; S/N ratio {ot['snr_spiral'] / max(om['snr_spiral'], 1e-30):.3g}",
-                    "agrees": bool(dt and not dm), "partly": bool(dt or ot["snr_spiral"] > om["snr_spiral"])})
+                    "agrees": bool(dt and not dm), "partly": bool(dt or ot["snr_spiral"] > om["snr_spiral"]),
+                    "blind": f"mixed: {btm}; trapped: {btt}", "blind_agrees": bool(bt and not bm),
+                    "blind_partly": False, "blind_note": "the mixed disc is detected too" if bm and bt else None})
+    for m in MDOTS:  # Hall et al. 2016 (Fig. 6.8): at 140 pc the spirals are more detectable at 680 than 220 GHz
+        rec = recs.get((m, 140.0, BANDS, False))
+        if rec is None or "error" in rec:
+            continue
+        a, b = rec["observations"]["220GHz"], rec["observations"]["680GHz"]
+        ba, bb = a.get("blind") or {}, b.get("blind") or {}
+        out.append({"paper": f"Hall et al. 2016: at 140 pc the {m:.2g} disc's spirals are more detectable at 680 than "
+                             f"at 220 GHz",
+                    "sgdisc": f"680 GHz: {word(b)[1]}; 220 GHz: {word(a)[1]}",
+                    "agrees": bool(b["snr_spiral"] > a["snr_spiral"]),
+                    "blind": f"680 GHz: {bword(b)[1]}; 220 GHz: {bword(a)[1]}",
+                    # both bands detected at the FAP floor cannot be ranked by FAP: "partly" (both detectable)
+                    "blind_agrees": bool(bb.get("detected") and (not ba.get("detected") or (
+                        (bb.get("p_detected") or 0) > (ba.get("p_detected") or 0)))),
+                    "blind_partly": bool(bb.get("detected")),
+                    "blind_note": "680 GHz detected, but not more than 220 GHz" if bb.get("detected") else None})
     return out
+
+
+def verdict_state(v, blind=False) -> str:
+    k = "blind_" if blind else ""
+    note = v.get(f"{k}note")
+    return ("agrees" if v[f"{k}agrees"] else ("partly agrees" if v.get(f"{k}partly") else "DISAGREES")) + (
+        f" ({note})" if note else "")
 
 
 def main():
@@ -325,7 +545,9 @@ def main():
                     help="colour stretch of the observed images (linear as in detect_fig6_8)")
     ap.add_argument("--cache", type=pathlib.Path, default=None,
                     help="development aid: a pickle of the run records; runs found there are not repeated")
+    add_run_args(ap)
     args = ap.parse_args()
+    detect = detect_overrides(args)
     jobs = []
     if args.fig in ("6.9", "both"):
         jobs += [(m, d, BANDS, False) for d in (140.0, 50.0) for m in MDOTS]
@@ -340,10 +562,10 @@ def main():
         recs = {k: v for k, v in cached.items() if k in jobs and v["fidelity"] == args.fidelity and "error" not in v}
         print(f"  {len(recs)} runs from {args.cache}", flush=True)
     t_all = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
+    with runs_dir(args.runs) as tmp:
         for job in jobs:
             if job not in recs:
-                recs[job] = one_run(*job, args.fidelity, tmp)
+                recs[job] = one_run(*job, args.fidelity, tmp, detect, args.reuse_any_blind_size)
     t_total = time.perf_counter() - t_all
     if args.cache is not None:
         import pickle
@@ -365,7 +587,10 @@ def main():
     for name, keys in figs.items():
         print(f"\n{name}:")
         _print_table(_rows(recs, keys))
-    print(f"\ntotal wall time {t_total:.0f} s for {len(jobs)} runs")
+    walls = [recs[j].get("wall_s") or 0.0 for j in jobs]
+    n_back = sum(bool(recs[j].get("run_info", {}).get("reused")) for j in jobs)
+    print(f"\nwall time: {sum(walls):.0f} s summed over the {len(jobs)} runs ({n_back} read back from --runs); "
+          f"this invocation {t_total:.0f} s")
     for m in MDOTS:  # the same disc imaged with and without the 680 GHz band (finer camera pixel)
         a, b = recs.get((m, 140.0, BANDS, False)), recs.get((m, 140.0, (220.0,), False))
         if a is not None and b is not None and "error" not in a and "error" not in b:
@@ -379,8 +604,8 @@ def main():
     verdicts = _verdicts(recs)
     print("\nPaper verdicts vs sgdisc:")
     for v in verdicts:
-        state = "agrees" if v["agrees"] else ("partly agrees" if v.get("partly") else "DISAGREES")
-        print(f"  {v['paper']}\n    sgdisc: {v['sgdisc']} -> {state}")
+        print(f"  {v['paper']}\n    sgdisc oracle [upper bound]: {v['sgdisc']} -> {verdict_state(v)}"
+              f"\n    sgdisc blind [observer]: {v['blind']} -> {verdict_state(v, blind=True)}")
     (ROOT / "figures").mkdir(exist_ok=True)
     out_json = ROOT / "figures" / "detect_paper_figures.json"
     doc = {}
@@ -392,6 +617,11 @@ def main():
             doc = {}
     for name, keys in figs.items():
         doc[name] = {"fidelity": args.fidelity, "wall_s": sum(recs[k]["wall_s"] for k in keys),
+                     "blind_overrides": detect or None,  # [detect] n_null / n_real if cut (default 200 / 100)
+                     "blind_cut_runs": {f"{recs[k]['tag']} {b}": [o["blind"]["n_null"], o["blind"]["n_real"]]
+                                        for k in keys if "error" not in recs[k]
+                                        for b, o in recs[k]["observations"].items() if o.get("blind") and
+                                        (o["blind"]["n_null"], o["blind"]["n_real"]) != DEFAULT_BLIND_SIZES},
                      "table": _rows(recs, keys),
                      "runs": [{k: v for k, v in recs[j].items() if not k.startswith("_")} for j in keys]}
     old_v = [v for v in doc.get("verdicts", []) if v.get("paper") not in {w["paper"] for w in verdicts}]
