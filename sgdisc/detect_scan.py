@@ -163,7 +163,10 @@ def _batched_points(points, options, todo, prof, flags, vals, status, model_err)
 def _run_points(points, options, todo, vals, status, model_err) -> np.ndarray:
     """The points ``todo`` through pipeline.run one at a time (_detect_run_point); fills vals,
     status and model_err in place and returns which points were observed in uv mode."""
+    from . import detect as _det
+
     uv_point = np.zeros(len(points["mdot_msun_yr"]), bool)  # observed in uv mode: the uv calibration
+    cal_b = _det.load_calibration(mode="blind")  # read once for every point
     for i in todo:
         try:
             o, s = _detect_run_point(points, options, i)
@@ -175,7 +178,7 @@ def _run_points(points, options, todo, vals, status, model_err) -> np.ndarray:
         uv_point[i] = o["mode"] == "uv"
         vals["snr_spiral"][i] = o["snr_spiral"]
         vals["p_detect_spiral"][i] = np.nan if o["p_detect_spiral"] is None else o["p_detect_spiral"]
-        vals["p_detect_blind"][i] = _blind_surrogate(o, s, points, i)
+        vals["p_detect_blind"][i] = _blind_surrogate(o, s, points, i, cal_b)
         for q in ("peak_snr", "rms_jy_beam", "flux_model_jy", "flux_recovered_jy"):
             vals[q][i] = o[q]
         vals["arm_detected"][i] = o["spiral_check_noisy"]["detected"]
@@ -188,13 +191,12 @@ def _run_points(points, options, todo, vals, status, model_err) -> np.ndarray:
     return uv_point
 
 
-def _blind_surrogate(o, s, points, i) -> float:
+def _blind_surrogate(o, s, points, i, cal_b) -> float:
     """p_detect_blind of a pipeline.run point: detect.blind_probability with the observation's own
     beam, distance and r_edge (beam mode only: the surrogate was calibrated there; NaN in uv mode
-    or without a blind table)."""
+    or without a blind table ``cal_b``)."""
     from . import detect as _det
 
-    cal_b = _det.load_calibration(mode="blind")
     if cal_b is None or o["mode"] != "beam" or not np.isfinite(o["snr_spiral"]):
         return np.nan
     bmaj, bmin = o["beam_arcsec"]

@@ -232,16 +232,13 @@ def read_vis_data(path) -> VisData:
     CASA's exportuvfits of a one-channel continuum MS; read by :func:`sgdisc.observe.uvfits.read_uvfits`,
     which turns its uvw and weights into sgdisc's u, v [lambda] and sigma per part of Stokes I), or a
     one-channel Measurement Set directory (:func:`sgdisc.observe.ms.read_ms`, python-casacore)."""
-    if os.path.isdir(path):
-        from .observe.ms import read_ms
+    if os.path.isdir(path) or _is_fits(path):
+        if os.path.isdir(path):
+            from .observe.ms import read_ms as read_table
+        else:
+            from .observe.uvfits import read_uvfits as read_table
 
-        t = read_ms(path)
-        return VisData(u=np.asarray(t.u, float), v=np.asarray(t.v, float), vis=np.asarray(t.vis, np.complex128),
-                       sigma=np.asarray(t.sigma, float), freq_ghz=float(t.freq_ghz))
-    if _is_fits(path):
-        from .observe.uvfits import read_uvfits
-
-        t = read_uvfits(path)
+        t = read_table(path)
         return VisData(u=np.asarray(t.u, float), v=np.asarray(t.v, float), vis=np.asarray(t.vis, np.complex128),
                        sigma=np.asarray(t.sigma, float), freq_ghz=float(t.freq_ghz))
     try:

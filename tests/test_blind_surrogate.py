@@ -83,8 +83,9 @@ def test_pipeline_run_points_get_the_surrogate_of_their_own_observation():
     s = {"disc": {"r_edge_au": 100.0}}
     want = detect.blind_probability(8.0, 220.0, 100.0, 50.0, np.sqrt(0.06 * 0.05))
     assert 0.5 < want < 1.0
-    assert detect_scan._blind_surrogate(o, s, pts, 0) == pytest.approx(float(want), rel=1e-12)
+    cal_b = detect.load_calibration(mode="blind")
+    assert detect_scan._blind_surrogate(o, s, pts, 0, cal_b) == pytest.approx(float(want), rel=1e-12)
     # the same disc at 140 pc with a beam 3x wider is unresolvable: 0.71" < r_res = 1.5"
     assert detect_scan._blind_surrogate({**o, "beam_arcsec": [0.18, 0.15]}, s,
-                                        {**pts, "distance_pc": np.array([140.0])}, 0) == 0.0
-    assert np.isnan(detect_scan._blind_surrogate({**o, "mode": "uv"}, s, pts, 0))
+                                        {**pts, "distance_pc": np.array([140.0])}, 0, cal_b) == 0.0
+    assert np.isnan(detect_scan._blind_surrogate({**o, "mode": "uv"}, s, pts, 0, cal_b))

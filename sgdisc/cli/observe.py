@@ -70,17 +70,7 @@ def write_visibilities(path, obs, frame=("FK5", 2000.0)) -> str:
         from ..fit import vis_data_from_observation, write_vis_data
 
         write_vis_data(path, vis_data_from_observation(obs))
-    elif str(path).rstrip("/").lower().endswith(".ms"):  # a Measurement Set (python-casacore)
-        import dataclasses
-
-        from ..observe.fits import to_fk5_j2000
-        from ..observe.ms import write_ms
-        from ..observe.uvfits import from_observation
-
-        t = from_observation(obs)
-        ra, dec = to_fk5_j2000(t.ra_deg, t.dec_deg, *frame)
-        write_ms(path, dataclasses.replace(t, ra_deg=ra, dec_deg=dec), overwrite=True)
-    else:
+    else:  # UVFITS, or a Measurement Set for a .ms name: one UVTable, its phase centre in FK5 J2000
         import dataclasses
 
         from ..observe.fits import to_fk5_j2000
@@ -88,7 +78,14 @@ def write_visibilities(path, obs, frame=("FK5", 2000.0)) -> str:
 
         t = from_observation(obs)
         ra, dec = to_fk5_j2000(t.ra_deg, t.dec_deg, *frame)
-        write_uvfits(path, dataclasses.replace(t, ra_deg=ra, dec_deg=dec) if (ra, dec) != (t.ra_deg, t.dec_deg) else t)
+        if (ra, dec) != (t.ra_deg, t.dec_deg):
+            t = dataclasses.replace(t, ra_deg=ra, dec_deg=dec)
+        if str(path).rstrip("/").lower().endswith(".ms"):
+            from ..observe.ms import write_ms
+
+            write_ms(path, t, overwrite=True)
+        else:
+            write_uvfits(path, t)
     return str(path)
 
 
