@@ -139,7 +139,8 @@ def main():
     n_solves = args[0].shape[0] * n_radii
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}, "
           f"backend {jax.default_backend()}")
-    print(f"grid: {n} Mdot x {n} R_out x {len(t_irrs)} T_irr x {n_radii} radii = {n_solves:,} radius-solves\n")
+    print(f"grid: {n} Mdot x {n} R_out x {len(t_irrs)} T_irr x {n_radii} radii = {n_solves:,} radius-solves")
+    print(f"load average at start: {os.getloadavg()[0]:.1f} (other jobs share the cores)\n")
 
     # reference subset: radii drawn from the grid
     rng = np.random.default_rng(1)
@@ -148,7 +149,11 @@ def main():
     ridx = rng.integers(0, n_radii, size=n_ref)
 
     rows = []
-    settings_list = [(16, 8), (16, 16), (32, 8), (32, 16), (64, 16), (128, 16)]  # (n_grid, n_iter); default (32, 16)
+    # (label, settings): the previous solver ('grid', 32 nodes / 16 Illinois steps = SolverSettings.legacy())
+    # and the regime-node solver (default 8 uniform nodes, 2 per turning regime, 14 steps)
+    settings_list = [("grid 32/16 (old default)", SolverSettings.legacy()), ("grid 16/8", SolverSettings.legacy(n_grid=16, n_bisect=8)),
+                     ("regime 8/2/14 (default)", SolverSettings()), ("regime 8/2/12", SolverSettings(n_bisect=12)),
+                     ("regime 16/2/14", SolverSettings(n_grid=16))]
     for phys in (DiscPhysics.physical(), DiscPhysics.hall2016()):
         # reference roots (brentq) on the subset, using the per-radius Omega of the grid
         s = np.linspace(0, 1, n_radii)
@@ -160,8 +165,7 @@ def main():
         av = np.asarray(args[3])[sub]
         ref_x, _ = scipy_reference(phys, ln_omega, ln_mdot, t_irr, av)
         scipy_rate = scipy_loop_rate(phys, ln_omega, ln_mdot, t_irr, av, n=200)
-        for n_grid, n_iter in settings_list:
-            st = SolverSettings(n_grid=n_grid, n_bisect=n_iter)
+        for label, st in settings_list:
             out, compile_s, run_s = time_solver(args, phys, st, n_radii)
             temp = np.asarray(out["temperature"])[sub, ridx]
             status = np.asarray(out["status"])[sub, ridx]
@@ -171,31 +175,33 @@ def main():
             err = np.max(np.abs(ref_sigma_ratio - 1.0)) if ok.any() else np.nan
             wrong_root = int(np.sum(np.isfinite(ref_x) & ~np.isin(status, [0, 1, 2])))
             rate = n_solves / run_s
-            rows.append((phys.name, n_grid, n_iter, compile_s, run_s, rate, scipy_rate, rate / scipy_rate, err, wrong_root))
-            print(f"{phys.name:9s} n_grid={n_grid:4d} n_iter={n_iter:3d}  compile {compile_s:6.2f} s  run {run_s:7.3f} s  "
+            rows.append((phys.name, label, compile_s, run_s, rate, scipy_rate, rate / scipy_rate, err, wrong_root))
+            print(f"{phys.name:9s} {label:26s} compile {compile_s:6.2f} s  run {run_s:7.3f} s  "
                   f"{rate:10.3e} solves/s  scipy loop {scipy_rate:9.3e}/s  ratio {rate / scipy_rate:8.1f}  "
-                  f"max rel err(Sigma) {err:.2e}  status mismatches {wrong_root}")
+                  f"max rel err(Sigma) {err:.2e}  status mismatches {wrong_root}", flush=True)
+        old = next(x for x in rows if x[0] == phys.name and x[1].startswith("grid 32/16"))
+        new = next(x for x in rows if x[0] == phys.name and x[1].startswith("regime 8/2/14"))
+        print(f"{phys.name:9s} new/old in this process: {new[4] / old[4]:.2f}x", flush=True)
 
     # figure: error vs time per solve
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     for name, marker in (("physical", "o"), ("hall2016", "s")):
         rr = [x for x in rows if x[0] == name]
-        t_per = np.array([1e6 / x[5] for x in rr])
-        err = np.array([max(x[8], 1e-17) for x in rr])
+        t_per = np.array([1e6 / x[4] for x in rr])
+        err = np.array([max(x[7], 1e-17) for x in rr])
         ax[0].loglog(t_per, err, marker, label=name)
         for x, tp, e in zip(rr, t_per, err):
-            ax[0].annotate(f"{x[1]}/{x[2]}", (tp, e), fontsize=7, xytext=(3, 3), textcoords="offset points")
-        ax[1].semilogy([f"{x[1]}/{x[2]}" for x in rr], [x[5] for x in rr], marker + "-", label=name)
+            ax[0].annotate(x[1].split(" (")[0], (tp, e), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        ax[1].semilogy([x[1].split(" (")[0] for x in rr], [x[4] for x in rr], marker + "-", label=name)
     ax[0].axhline(1e-8, color="k", lw=0.8, ls="--")
-    ax[0].set_xlabel("wall time per radius-solve [µs] (2-core CPU)")
+    ax[0].set_xlabel(f"wall time per radius-solve [µs] (2-core CPU, load {os.getloadavg()[0]:.0f})")
     ax[0].set_ylabel("max relative error in Σ vs brentq")
-    ax[0].set_title("accuracy vs cost (labels: n_grid / n_iter)")
+    ax[0].set_title("accuracy vs cost (method n_grid/[n_regime/]n_iter)")
     ax[0].legend()
-    ax[1].axhline(rows[0][6], color="gray", ls=":", label="scipy brentq loop")
+    ax[1].axhline(rows[0][5], color="gray", ls=":", label="scipy brentq loop")
     ax[1].axhline(1e6, color="k", lw=0.8, ls="--", label="target 1e6/s")
     ax[1].set_ylabel("radius-solves per second")
-    ax[1].set_xlabel("n_grid / n_iter")
-    ax[1].tick_params(axis="x", rotation=45)
+    ax[1].tick_params(axis="x", rotation=30)
     ax[1].legend(fontsize=8)
     fig.tight_layout()
     os.makedirs(os.path.dirname(FIG), exist_ok=True)

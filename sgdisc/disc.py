@@ -44,7 +44,9 @@ import numpy as np
 
 from . import constants as const
 from . import units as _units
-from .bell_lin_opacity import crossing_temperature_list, log_opacity, log_opacity_from_bounds, regime_index
+from .bell_lin_opacity import (
+    LN_KAPPA0, RHO_EXP, T_EXP, crossing_temperature_list, log_opacity, log_opacity_from_bounds,
+)
 from .eos import EquationOfState
 
 # --- per-radius status codes (DiscProfile.status) ---
@@ -199,17 +201,43 @@ class DiscPhysics:
 
 @dataclasses.dataclass(frozen=True)
 class SolverSettings:
-    """Static root-finder settings: ln T bracketing grid of n_grid nodes on [t_min, t_max] K
-    (plus the 7 opacity-regime boundaries), then n_bisect Illinois (safeguarded regula falsi) steps."""
+    """Static root-finder settings.
 
-    n_grid: int = 32
-    n_bisect: int = 16
+    method 'regime' (default): F = ln Mdot(T) - ln Mdot_imposed is evaluated without logarithms
+    (the sign of Mdot/Mdot_imposed - 1), all nodes at once, on a node set built from the opacity
+    regimes: n_grid uniform ln T nodes on [t_min, t_max], 5 nodes just above the lower end (F ~
+    ln(T^4 - T_irr^4) is log-singular there), the 7 regime boundaries, where present the ln T at
+    which alpha_grav + alpha_visc reaches alpha_floor (a kink), and in each of the three regimes
+    where F can turn over (|d ln tau/d ln T| > 4: ice evaporation, metal evaporation, H-) the
+    analytic maximum of the cooling term, the analytic minimum of cooling + viscous terms and
+    n_regime interior nodes. In the other five regimes F is strictly increasing, so a sign change
+    between two boundaries there is the only root. Then n_bisect Illinois steps on
+    G = (r - 1)/(r + 1) = tanh(F/2), r = Mdot/Mdot_imposed (same root, no logarithm).
+    Defaults n_grid = 8, n_regime = 2, n_bisect = 14: 32 nodes (33 with a floor) + 14 evaluations.
+    method 'grid': the previous solver (n_grid uniform nodes + 5 near the lower end + the 7
+    boundaries, scanned one node at a time, then n_bisect Illinois steps on F; ``legacy()``:
+    32 / 16, i.e. 44 + 17 evaluations). A smoothed opacity (opacity_smooth_width > 0) always uses it.
+    """
+
+    n_grid: int = 8
+    n_bisect: int = 14
     t_min: float = 1.0
     t_max: float = 1.0e6
+    method: str = "regime"
+    n_regime: int = 2
 
     def __post_init__(self):
         if self.n_grid < 2 or self.n_bisect < 0 or not (0 < self.t_min < self.t_max):
             raise ValueError("SolverSettings needs n_grid >= 2, n_bisect >= 0, 0 < t_min < t_max")
+        if self.method not in ("regime", "grid"):
+            raise ValueError(f"SolverSettings method must be 'regime' or 'grid', got {self.method!r}")
+        if self.n_regime < 0:
+            raise ValueError("SolverSettings needs n_regime >= 0")
+
+    @classmethod
+    def legacy(cls, **kw) -> "SolverSettings":
+        """The solver before the regime analysis (method 'grid', 32 nodes, 16 Illinois steps)."""
+        return cls(**{"n_grid": 32, "n_bisect": 16, "method": "grid", **kw})
 
 
 # ---------------------------------------------------------------------------------------------
@@ -312,7 +340,190 @@ def _residual_kernel(theta, physics: DiscPhysics):
     return f, bounds
 
 
+# Regimes (0-based) where d ln tau / d ln T = b_k + 1/2 (+ d ln gamma/2 d ln T, |.| < 0.07) exceeds 4 in
+# magnitude: ice evaporation (-6.5), metal evaporation (-23.5), H- (10.5). Elsewhere |p| < 4 and F rises.
+_TURNING_REGIMES = (1, 3, 5)
+
+
+def _regime_kernel(theta, physics: DiscPhysics):
+    """Mdot(T)/Mdot_imposed at one radius without logarithms, and the per-regime node positions.
+
+    Within Bell & Lin regime k, tau = kappa Sigma (x tau_fac) = exp(A_k + p_k ln T) gamma^(1/2) with
+    p_k = b_k + 1/2 (Sigma ~ cs ~ (gamma T)^(1/2)), so one exp gives tau; with cs^2 = gamma k T/(mu m_H):
+      'physical', alpha_floor = 0:  Mdot = (4 pi/3) Lambda/Omega^2 + 3 pi alpha_visc cs^3/(pi G Q)
+      otherwise:                    Mdot = 3 pi max(alpha_grav + alpha_visc, alpha_floor) cs^3/(pi G Q)
+    with Lambda = lam_fac (T^4 - T_irr^4) tau/(thick tau^2 + 1) (= lam_fac dT^4/(thick tau + 1/tau)).
+    F = ln(ratio) is the same function as ``_ln_mdot_residual`` (tested to 1e-13).
+
+    Node positions per turning regime k (T_irr = 0, gamma fixed at 1.4 for h2he; they only place
+    nodes): the maximum of the cooling term, 4 (+1/2) - p tanh(y) = 0 with y = ln(thick^(1/2) tau), and
+    the minimum of cooling + viscous terms on the falling side (thin if p < 0, thick if p > 0), where
+    the two power laws exp(c1 + s1 x) and exp(c2 + 1.5 x) satisfy s1 e^(c1 + s1 x) + 1.5 e^(c2 + 1.5 x) = 0.
+    Returns (ratio, log_residual, bounds, [(k, x_max, x_min)], kink) with kink(x_lo) the ln T where
+    alpha_grav + alpha_visc reaches alpha_floor (None without a floor).
+    """
+    ln_omega, ln_mdot, t_irr, alpha_visc = theta
+    q = physics.q_toomre
+    ln_rho0 = 2.0 * ln_omega - math.log(2.0 * math.pi * const.G * q * q)
+    bounds = crossing_temperature_list(ln_rho0)
+    eos = physics.eos
+    ideal = eos.kind == "ideal"
+    kc = const.K_B / (eos.mu * const.M_H)  # cs^2 = gamma kc T
+    ln_sig0 = ln_omega - math.log(q * math.pi * const.G)
+    omega = jnp.exp(ln_omega)
+    inv_m = jnp.exp(-ln_mdot)
+    t_irr4 = t_irr**4
+    if physics.cooling == "physical":
+        tau_fac, lam_fac, thick = 0.5, 8.0 * const.SIGMA_SB, 3.0
+    else:
+        tau_fac, lam_fac, thick = 1.0, const.SIGMA_SB, 1.0
+    base = ln_sig0 + math.log(tau_fac) + 0.5 * math.log(kc) + (0.5 * math.log(eos.gamma) if ideal else 0.0)
+    a_k = [LN_KAPPA0[i] + RHO_EXP[i] * ln_rho0 + base for i in range(8)]
+    p_k = [float(T_EXP[i]) + 0.5 for i in range(8)]
+    sig_c = 1.0 / (q * math.pi * const.G)  # Sigma = cs Omega sig_c
+    pure = physics.cooling == "physical" and physics.alpha_floor == 0.0
+    c_lam = (4.0 * math.pi / 3.0) * lam_fac / (omega * omega) * inv_m
+    c_visc = 3.0 * math.pi * sig_c * inv_m  # 3 pi alpha cs^2 Sigma/Omega = 3 pi alpha cs^3 sig_c
+
+    def terms(x):  # (T^4, tau/(thick tau^2 + 1), cs^2, cs^3)
+        ak, pk = a_k[0], p_k[0]
+        for b in range(7):
+            m = x >= bounds[b]
+            ak = jnp.where(m, a_k[b + 1], ak)
+            pk = jnp.where(m, p_k[b + 1], pk)
+        t = jnp.exp(x)
+        t2 = t * t
+        if ideal:
+            g = eos.gamma
+            tau = jnp.exp(ak + pk * x)
+        else:
+            g, _ = eos.gamma_mu(x)
+            tau = jnp.exp(ak + pk * x) * jnp.sqrt(g)
+        cs2 = (g * kc) * t
+        return t2 * t2, tau / (thick * tau * tau + 1.0), cs2, cs2 * jnp.sqrt(cs2)
+
+    def alpha_grav_per_dt4(cool, cs2, cs3):  # alpha_grav / (T^4 - T_irr^4)
+        if physics.cooling == "physical":  # alpha_grav = 4 Lambda/(9 Sigma cs^2 Omega)
+            return (4.0 * lam_fac / 9.0) * cool / (cs3 * sig_c * omega * omega)
+        return (4.0 * lam_fac / 9.0) * cool / (cs2 * omega)  # hall2016: 4 Lambda/(9 cs^2 Omega)
+
+    def ratio(x):
+        t4, cool, cs2, cs3 = terms(x)
+        lam = (t4 - t_irr4) * cool  # Lambda / lam_fac
+        if pure:
+            return c_lam * lam + (c_visc * alpha_visc) * cs3
+        alpha_g = alpha_grav_per_dt4(cool, cs2, cs3) * (t4 - t_irr4)
+        return c_visc * jnp.maximum(alpha_g + alpha_visc, physics.alpha_floor) * cs3
+
+    def resid(x):
+        return jnp.log(ratio(x))
+
+    e_cs = 0.0 if physics.cooling == "physical" else 0.5  # hall2016: Mdot_grav ~ Lambda cs
+    g_guess = eos.gamma if ideal else 1.4
+    lng = 0.0 if ideal else 0.5 * math.log(g_guess)
+    if physics.cooling == "physical":
+        k0 = jnp.log(c_lam)
+    else:
+        k0 = jnp.log(c_visc * (4.0 * lam_fac / 9.0) / omega) + 0.5 * math.log(g_guess * kc)
+    ln_visc = jnp.log(c_visc * jnp.maximum(jnp.maximum(alpha_visc, physics.alpha_floor), 1e-300)) + 1.5 * math.log(g_guess * kc)
+    turning = []
+    for k in _TURNING_REGIMES:
+        p = p_k[k]
+        x_max = (math.atanh((4.0 + e_cs) / p) - 0.5 * math.log(thick) - a_k[k] - lng) / p
+        if p < 0:
+            c1, s1 = k0 + a_k[k] + lng, 4.0 + e_cs + p
+        else:
+            c1, s1 = k0 - math.log(thick) - a_k[k] - lng, 4.0 + e_cs - p
+        x_min = (math.log(1.5 / (-s1)) - (c1 - ln_visc)) / (s1 - 1.5)
+        turning.append((k, x_max, x_min))
+    if pure:
+        kink = None
+    else:
+        # alpha_grav + alpha_visc = alpha_floor: a kink in F, steep above it when it lies just above
+        # T_irr (F ~ ln(T^4 - T_irr^4)); made a node (alpha_grav ~ (T^4 - T_irr^4) x its value at T_irr)
+        def kink(x_lo):
+            _, cool, cs2, cs3 = terms(x_lo)
+            gap = jnp.maximum(physics.alpha_floor - alpha_visc, 0.0) / alpha_grav_per_dt4(cool, cs2, cs3)
+            return 0.25 * jnp.log(t_irr4 + gap)
+    return ratio, resid, bounds, turning, kink
+
+
+def _bracket_and_refine_regime(theta, physics: DiscPhysics, settings: SolverSettings):
+    """Method 'regime' of ``_bracket_and_refine`` (see ``SolverSettings``)."""
+    lo, hi = _search_bounds(theta, settings)
+    ratio, resid, bounds, turning, kink = _regime_kernel(theta, physics)
+    parts = [lo + (hi - lo) * jnp.linspace(0.0, 1.0, settings.n_grid), lo + jnp.asarray(_NEAR_LO),
+             jnp.clip(jnp.stack(bounds), lo, hi)]
+    if kink is not None:
+        parts.append(jnp.clip(kink(lo), lo, hi)[None])
+    n_in = settings.n_regime
+    for k, x_max, x_min in turning:
+        lk = jnp.clip(bounds[k - 1], lo, hi)
+        uk = jnp.clip(bounds[k], lo, hi)
+        pts = [x_max, x_min] + [lk + (uk - lk) * (j / (n_in + 1.0)) for j in range(1, n_in + 1)]
+        parts.append(jnp.clip(jnp.stack([jnp.broadcast_to(v, lo.shape) for v in pts]), lk, uk))
+    nodes = jnp.concatenate(parts)
+    # all nodes at once (one fused pass; no sorting): the top-most sign change F(x_i) < 0 <= F(x_i+1)
+    # over the sorted nodes is [a, b], a = the largest node with F < 0, b = the smallest node above a
+    r = ratio(nodes)
+    neg = r < 1.0
+    a = jnp.max(jnp.where(neg, nodes, -jnp.inf))
+    ra = jnp.max(jnp.where(neg & (nodes == a), r, 0.0))
+    any_neg = a > -jnp.inf
+    b = jnp.min(jnp.where(nodes > a, nodes, jnp.inf))
+    found = any_neg & (b < jnp.inf)
+    code = jnp.where(found, 0, jnp.where(any_neg, 2, 1))
+    a = jnp.where(found, a, lo)
+    b = jnp.where(found, b, hi)
+    rb = jnp.min(jnp.where(nodes == b, r, jnp.inf))
+    # refine on G = (r - 1)/(r + 1) = tanh(F/2): same root and sign as F, ~F/2 near the root, no log
+    g = lambda xx: (lambda rr: (rr - 1.0) / (rr + 1.0))(ratio(xx))  # noqa: E731
+    fa = jnp.where(found, (ra - 1.0) / (ra + 1.0), -1.0)
+    fb = jnp.where(found, (rb - 1.0) / (rb + 1.0), 1.0)
+    a, b, fa, fb = _illinois(g, a, b, fa, fb, settings.n_bisect)
+    x = jnp.where(jnp.abs(fa) < jnp.abs(fb), a, b)
+    return jnp.where(found, x, lo), code
+
+
+_NEAR_LO = (1e-7, 1e-5, 1e-3, 1e-2, 3e-2)  # F ~ ln(T^4 - T_irr^4) is log-singular at T -> T_irr
+
+
+def _illinois(f, a, b, fa, fb, n_steps):
+    """n_steps of the Illinois (modified regula falsi) method on [a, b], F(a) < 0 <= F(b), as a
+    fori_loop: as fast as the unrolled form here and ~1 s less compilation per solver
+    (experiments/bench_disc.py; every test and CLI call compiles the solver)."""
+
+    def body(_, st):
+        a, b, fa, fb, side = st
+        den = fb - fa
+        m = jnp.where(den > 0, a - fa * (b - a) / jnp.where(den > 0, den, 1.0), 0.5 * (a + b))
+        m = jnp.clip(m, a, b)
+        fm = f(m)
+        left = fm < 0.0  # root in [m, b]
+        # Illinois: halve the retained end's value when the same end is kept twice
+        fa_new = jnp.where(left, fm, jnp.where(side == -1, 0.5 * fa, fa))
+        fb_new = jnp.where(left, jnp.where(side == 1, 0.5 * fb, fb), fm)
+        return jnp.where(left, m, a), jnp.where(left, b, m), fa_new, fb_new, jnp.where(left, 1, -1)
+
+    a, b, fa, fb, _ = jax.lax.fori_loop(0, n_steps, body, (a, b, fa, fb, 0))
+    return a, b, fa, fb
+
+
 def _bracket_and_refine(theta, physics: DiscPhysics, settings: SolverSettings):
+    """Largest root of F on [lo, hi] at one radius. Returns (ln T*, code) with code 0 = root,
+    1 = no root with F > 0 on the whole range (Mdot too small: irradiated / too cold),
+    2 = F < 0 at the top of the range (Mdot too large). Method per ``SolverSettings.method``
+    ('grid' also for a smoothed opacity, where the regime analysis does not hold)."""
+    if settings.method == "grid":
+        return _bracket_and_refine_grid(theta, physics, settings)
+    if physics.opacity_smooth_width == 0.0:
+        return _bracket_and_refine_regime(theta, physics, settings)
+    # smoothed opacity: the grid scan with at least the legacy node and step counts
+    grid = dataclasses.replace(settings, method="grid", n_grid=max(settings.n_grid, 32), n_bisect=max(settings.n_bisect, 16))
+    return _bracket_and_refine_grid(theta, physics, grid)
+
+
+def _bracket_and_refine_grid(theta, physics: DiscPhysics, settings: SolverSettings):
     """Largest root of F on [lo, hi] at one radius. Returns (ln T*, code) with code 0 = root,
     1 = no root with F > 0 on the whole range (Mdot too small: irradiated / too cold),
     2 = F < 0 at the top of the range (Mdot too large).
@@ -350,20 +561,7 @@ def _bracket_and_refine(theta, physics: DiscPhysics, settings: SolverSettings):
     fa = jnp.where(found, fa, -1.0)
     fb = jnp.where(found, f(b), 1.0)
 
-    def body(_, st):
-        a, b, fa, fb, side = st
-        den = fb - fa
-        m = jnp.where(den > 0, a - fa * (b - a) / jnp.where(den > 0, den, 1.0), 0.5 * (a + b))
-        m = jnp.clip(m, a, b)
-        fm = f(m)
-        left = fm < 0.0  # root in [m, b]
-        # Illinois: halve the retained end's value when the same end is kept twice
-        fa_new = jnp.where(left, fm, jnp.where(side == -1, 0.5 * fa, fa))
-        fb_new = jnp.where(left, jnp.where(side == 1, 0.5 * fb, fb), fm)
-        return (jnp.where(left, m, a), jnp.where(left, b, m), fa_new, fb_new,
-                jnp.where(left, 1, -1))
-
-    a, b, fa, fb, _ = jax.lax.fori_loop(0, settings.n_bisect, body, (a, b, fa, fb, 0))
+    a, b, fa, fb = _illinois(f, a, b, fa, fb, settings.n_bisect)
     x = jnp.where(jnp.abs(fa) < jnp.abs(fb), a, b)
     return jnp.where(found, x, lo), code
 
@@ -387,26 +585,54 @@ def _sg_root_jvp(physics, settings, primals, tangents):
 
 
 def _solve_radius(ln_r, ln_mstar, ln_mdot, t_irr, alpha_visc, physics, settings):
-    """One radius: returns a dict of DiscProfile fields (before fragmentation truncation)."""
+    """One radius: returns a dict of DiscProfile fields (before fragmentation truncation).
+
+    The state at the root is ``_local_state`` written with the transcendentals shared: the regime
+    boundaries at rho0 = Omega^2/(2 pi G Q^2) serve the root, the T_irr-floored branch and the
+    regime index; cs, Sigma from sqrt (same values to rounding)."""
     ln_omega = 0.5 * (math.log(const.G) + ln_mstar - 3.0 * ln_r)
     theta = (ln_omega, ln_mdot, t_irr, alpha_visc)
     x, code = _sg_root(theta, physics, settings)
-    st = _local_state(x, ln_omega, t_irr, alpha_visc, physics)
     q = physics.q_toomre
+    width = physics.opacity_smooth_width
+    tau_factor = 0.5 if physics.cooling == "physical" else 1.0
+    omega = jnp.exp(ln_omega)
+    mdot = jnp.exp(ln_mdot)
+    ln_rho0 = 2.0 * ln_omega - math.log(2.0 * math.pi * const.G * q * q)
+    rho0 = omega * omega / (2.0 * math.pi * const.G * q * q)
+    bounds = crossing_temperature_list(ln_rho0)
+    # --- the self-gravitating root (as _local_state) ---
+    temperature = jnp.exp(x)
+    gamma, mu = physics.eos.gamma_mu(x)
+    cs2 = gamma * (const.K_B / const.M_H) / mu * temperature
+    cs_r = jnp.sqrt(cs2)
+    sigma_r = cs_r * omega / (q * math.pi * const.G)
+    kappa_r = jnp.exp(log_opacity_from_bounds(ln_rho0, x, bounds, smooth_width=width))
+    tau_r = kappa_r * sigma_r * tau_factor
+    d_t4 = temperature**4 - t_irr**4
+    if physics.cooling == "physical":
+        cooling_r = 8.0 * const.SIGMA_SB * d_t4 / (3.0 * tau_r + 1.0 / tau_r)
+        t_cool_r = sigma_r * cs2 / (gamma * (gamma - 1.0) * cooling_r)
+    else:
+        cooling_r = const.SIGMA_SB * d_t4 / (tau_r + 1.0 / tau_r)
+        t_cool_r = cs2 / (gamma * (gamma - 1.0) * cooling_r)
+    beta_r = t_cool_r * omega
+    alpha_grav_r = 4.0 / (9.0 * gamma * (gamma - 1.0) * beta_r)
+    alpha_r = jnp.maximum(alpha_grav_r + alpha_visc, physics.alpha_floor)
     # --- irradiation-dominated branch: alpha_grav = 0, cs from T_irr, Sigma from Mdot ---
     t_irr_safe = jnp.maximum(t_irr, settings.t_min)
     ln_t_irr = jnp.log(t_irr_safe)
     g_i, mu_i = physics.eos.gamma_mu(ln_t_irr)
     cs2_i = g_i * const.K_B * t_irr_safe / (mu_i * const.M_H)
+    cs_i = jnp.sqrt(cs2_i)
     alpha_i = jnp.maximum(alpha_visc, physics.alpha_floor)
-    omega = jnp.exp(ln_omega)
-    mdot = jnp.exp(ln_mdot)
     sigma_i = mdot * omega / (3.0 * math.pi * jnp.maximum(alpha_i, 1e-300) * cs2_i)
     h_sg_i = cs2_i / (math.pi * const.G * sigma_i)
     rho0_i = sigma_i / (2.0 * h_sg_i)
     ln_rho0_i = jnp.log(rho0_i)
-    kappa_i = jnp.exp(log_opacity(ln_rho0_i, ln_t_irr, smooth_width=physics.opacity_smooth_width))
-    tau_i = kappa_i * sigma_i * (0.5 if physics.cooling == "physical" else 1.0)
+    bounds_i = crossing_temperature_list(ln_rho0_i)
+    kappa_i = jnp.exp(log_opacity_from_bounds(ln_rho0_i, ln_t_irr, bounds_i, smooth_width=width))
+    tau_i = kappa_i * sigma_i * tau_factor
     # --- T_irr-floored Q = 2 branch: T = T_irr, Sigma = Sigma_Q(T_irr), alpha from Mdot ---
     # Where alpha_i would leave Q < Q_target at T_irr (Mdot > 3 pi alpha_i cs^2 Sigma_Q/Omega) the disc
     # is unstable at T_irr and self-regulates to Q = Q_target with alpha = Mdot Omega/(3 pi cs^2 Sigma_Q)
@@ -414,7 +640,7 @@ def _solve_radius(ln_r, ln_mstar, ln_mdot, t_irr, alpha_visc, physics, settings)
     # from ln(Mdot_visc/Mdot) < 0 at T_irr to > 0 within T_irr (1 + 1e-9) (Lambda ~ T^4 - T_irr^4 is
     # large against Omega^2 Mdot), below the scan's lower end. cooling, t_cool, beta are the Gammie
     # values that balance alpha_grav there: beta = 4/(9 gamma (gamma-1) alpha_grav).
-    sigma_f = jnp.sqrt(cs2_i) * omega / (math.pi * const.G * q)
+    sigma_f = cs_i * omega / (math.pi * const.G * q)
     alpha_f = mdot * omega / (3.0 * math.pi * cs2_i * sigma_f)
     floored = (code == 1) & (t_irr >= settings.t_min) & (alpha_f > alpha_i)
     irradiated = (code == 1) & (t_irr >= settings.t_min) & (alpha_i > 0) & ~floored
@@ -422,38 +648,41 @@ def _solve_radius(ln_r, ln_mstar, ln_mdot, t_irr, alpha_visc, physics, settings)
     beta_f = 4.0 / (9.0 * g_i * (g_i - 1.0) * ag_f)
     t_cool_f = beta_f / omega
     cooling_f = (sigma_f if physics.cooling == "physical" else 1.0) * cs2_i / (g_i * (g_i - 1.0) * t_cool_f)
-    rho0_f = omega**2 / (2.0 * math.pi * const.G * q * q)
-    ln_rho0_f = jnp.log(rho0_f)
-    kappa_f = jnp.exp(log_opacity(ln_rho0_f, ln_t_irr, smooth_width=physics.opacity_smooth_width))
-    tau_f = kappa_f * sigma_f * (0.5 if physics.cooling == "physical" else 1.0)
+    kappa_f = jnp.exp(log_opacity_from_bounds(ln_rho0, ln_t_irr, bounds, smooth_width=width))
+    tau_f = kappa_f * sigma_f * tau_factor
     ok = code == 0
     zero = jnp.zeros_like(x)
 
     def pick(sg, irr, flo):
         return jnp.where(ok, sg, jnp.where(floored, flo, jnp.where(irradiated, irr, zero)))
 
-    cs = pick(st["cs"], jnp.sqrt(cs2_i), jnp.sqrt(cs2_i))
-    sigma = pick(st["sigma"], sigma_i, sigma_f)
+    cs = pick(cs_r, cs_i, cs_i)
+    sigma = pick(sigma_r, sigma_i, sigma_f)
+    # regime index at (rho0, T) of the branch: 1 + the number of boundaries below T
+    t_reg = jnp.where(ok, x, ln_t_irr)
+    use_i = ~ok & ~floored
+    regime = jnp.ones_like(code, dtype=jnp.int32)
+    for b, b_i in zip(bounds, bounds_i):
+        regime = regime + (t_reg >= jnp.where(use_i, b_i, b)).astype(jnp.int32)
     out = dict(
         omega=omega,
         sigma=sigma,
         cs=cs,
-        temperature=pick(st["temperature"], t_irr_safe, t_irr_safe),
-        gamma=pick(st["gamma"], g_i, g_i),
-        mu=pick(st["mu"], mu_i, mu_i),
+        temperature=pick(temperature, t_irr_safe, t_irr_safe),
+        gamma=pick(gamma, g_i, g_i),
+        mu=pick(mu, mu_i, mu_i),
         h=cs / omega,
-        h_sg=pick(st["cs"] ** 2 / (math.pi * const.G * st["sigma"]), h_sg_i, q * jnp.sqrt(cs2_i) / omega),
-        rho0=pick(st["rho0"], rho0_i, rho0_f),
-        kappa=pick(st["kappa"], kappa_i, kappa_f),
-        tau=pick(st["tau"], tau_i, tau_f),
-        cooling=pick(st["cooling"], zero, cooling_f),  # no net cooling at T = T_irr on the irradiated branch
-        t_cool=pick(st["t_cool"], zero, t_cool_f),
-        beta=pick(st["beta"], zero, beta_f),
-        alpha_grav=pick(st["alpha_grav"], zero, ag_f),
-        alpha=pick(st["alpha"], alpha_i, alpha_f),
+        h_sg=pick(cs2 / (math.pi * const.G * sigma_r), h_sg_i, q * cs_i / omega),
+        rho0=pick(rho0, rho0_i, rho0),
+        kappa=pick(kappa_r, kappa_i, kappa_f),
+        tau=pick(tau_r, tau_i, tau_f),
+        cooling=pick(cooling_r, zero, cooling_f),  # no net cooling at T = T_irr on the irradiated branch
+        t_cool=pick(t_cool_r, zero, t_cool_f),
+        beta=pick(beta_r, zero, beta_f),
+        alpha_grav=pick(alpha_grav_r, zero, ag_f),
+        alpha=pick(alpha_r, alpha_i, alpha_f),
         toomre_q=jnp.where(ok | floored, q, jnp.where(irradiated, cs * omega / (math.pi * const.G * jnp.maximum(sigma, 1e-300)), zero)),
-        regime=jnp.where(ok | irradiated | floored,
-                         regime_index(jnp.where(ok, st["ln_rho0"], jnp.where(floored, ln_rho0_f, ln_rho0_i)), jnp.where(ok, x, ln_t_irr)), 0),
+        regime=jnp.where(ok | irradiated | floored, regime, 0),
         status=jnp.where(ok | floored, STATUS_OK, jnp.where(irradiated, STATUS_IRRADIATED, STATUS_NO_ROOT)).astype(jnp.int32),
     )
     return out

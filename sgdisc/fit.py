@@ -46,7 +46,8 @@ from .disc import disc_mass, solve_disc_cgs
 from .structure import SpiralParams
 
 __all__ = [
-    "PARAM_NAMES", "ParamSpec", "DEFAULT_SPECS", "ImageData", "VisData", "ThinDiscModel", "ImageLoss", "UVLoss",
+    "PARAM_NAMES", "ParamSpec", "DEFAULT_SPECS", "ImageData", "VisData", "ThinDiscModel", "ImageLoss", "UVLoss", "GriddedUVLoss",
+    "UV_LOSSES", "choose_uv_loss", "estimate_fit_bytes", "reduce_image_to_budget",
     "FitProblem", "StartResult", "MFit", "FitResult", "fit", "fit_m", "laplace", "goodness_of_fit",
     "read_image_data", "read_vis_data", "write_vis_data", "vis_data_from_observation", "image_data_from_observation",
     "image_noise_power_off_source",
@@ -355,6 +356,9 @@ class ThinDiscModel:
     edge_width: float = 0.02
     n_radii: int = 256
     t_table: Optional[tuple] = None  # (R_cm, T_K): a fixed T(R) (e.g. Monte Carlo) instead of the semi-analytic one
+    # a fixed additive sky correction in the disc frame (sgdisc.fit_mc.DiscFrameCorrection: the Monte
+    # Carlo outer loop's D = full(theta_k) - thin(theta_k)); None: the thin model alone
+    sky_correction: object = None
 
     @classmethod
     def for_data(cls, data, *, r_out_max_au: float = 200.0, n_sub: int = 3, npix: Optional[int] = None, **kw):
@@ -411,6 +415,8 @@ class ThinDiscModel:
                                    dx_arcsec=p["dx_arcsec"] - l0, dy_arcsec=p["dy_arcsec"] - m0,
                                    a_max_cm=p["a_max_mm"] * 0.1, dust_to_gas=p["dust_to_gas"], t_irr=p["t_irr_k"],
                                    star=self.star, t_scale=p["t_scale"], t_table=self.t_table)
+        if self.sky_correction is not None:
+            return img[0] + self.sky_correction.sky(self.grid, p, self.distance_pc, l0, m0)
         return img[0]
 
     def primary_beam(self):
@@ -532,6 +538,98 @@ class UVLoss:
         r = (self.vis - self.model_vis(sky)) * self.inv_sigma
         return jnp.concatenate([r.real, r.imag])
 
+    def gauss_newton(self, sky, jac):
+        """(chi^2, g, H) for the image sky and its Jacobian jac (k, n, n) = d sky / d z_k:
+        g = J_r^T r (half the gradient of chi^2), H = J_r^T J_r (the Gauss-Newton Hessian of chi^2/2)
+        of the whitened residuals r, J_r = -(A (J x PB) / T) / sigma."""
+        r = self.whitened(sky)
+        Jm = jax.vmap(self.model_vis)(jac) * self.inv_sigma
+        Jr = -jnp.concatenate([Jm.real, Jm.imag], axis=1)  # (k, 2 N_vis)
+        return jnp.sum(r * r), Jr @ r, Jr @ Jr.T
+
+
+UV_LOSSES = ("auto", "direct", "gridded")
+# "auto" picks the gridded chi^2 from this many visibilities per model pixel on (below it the
+# direct NUFFT is as cheap and its chi^2 has no cancellation; docs/fit.md "Fits in minutes")
+GRIDDED_MIN_VIS_PER_PIXEL = 1.0
+
+
+def choose_uv_loss(uv_loss: str, n_vis: int, npix: int) -> str:
+    """'direct' or 'gridded' for the key ``fit.uv_loss`` ('auto': gridded where
+    n_vis >= GRIDDED_MIN_VIS_PER_PIXEL npix^2)."""
+    if uv_loss not in UV_LOSSES:
+        raise ValueError(f"fit.uv_loss: must be 'auto', 'direct' or 'gridded', got {uv_loss!r}")
+    if uv_loss == "auto":
+        return "gridded" if n_vis >= GRIDDED_MIN_VIS_PER_PIXEL * npix * npix else "direct"
+    return uv_loss
+
+
+class GriddedUVLoss(UVLoss):
+    """The uv chi^2 of :class:`UVLoss`, exactly, at a cost O(n^2 log n) on the model grid and
+    independent of the number of visibilities (docs/fit.md, "Fits in minutes: the gridded chi^2").
+
+    With I = sky x PB (n x n, real), A_ip = exp(-2 pi i (u_i l_p + v_i m_p)) the type-2 NUFFT and
+    T_i the pixel transfer function, the model is M_i = (A I)_i / T_i and
+
+        chi^2 = sum_i |V_i - M_i|^2 / sigma_i^2 = sum_i w_i |V~_i - (A I)_i|^2,
+                w_i = 1 / (sigma_i T_i)^2,  V~_i = T_i V_i,
+              = c - 2 <I, D> + <I, G I>,
+        c = sum_i |V_i|^2 / sigma_i^2,   D = Re A^H (w V~)      (the weighted dirty image),
+        G_pq = sum_i w_i cos(2 pi u_i . (x_p - x_q))             (the weighted dirty beam),
+
+    G is Toeplitz: G I is the linear convolution of I with the PSF, done as a circular convolution
+    on a 2n x 2n grid by FFT (offsets |dx| <= n - 1 never wrap). D and the PSF come from two type-1
+    NUFFTs at setup (``eps_setup``). No cell-centre approximation is made: the only errors are the
+    setup NUFFTs' (eps_setup relative to sum w |V|^2) and float64 round-off in the cancellation of c
+    against the other two terms. ``whitened``/``model_vis`` stay the direct ones (plots, checks)."""
+
+    def __init__(self, data: VisData, model: ThinDiscModel, eps: float = 1e-9, eps_setup: float = 1e-13):
+        from jax_finufft import nufft1
+
+        from .observe.uv import _points
+
+        super().__init__(data, model, eps)
+        n = int(model.grid.npix)
+        self.n = n
+        sig = np.asarray(data.sigma, float)
+        T = np.asarray(self.transfer)
+        w = 1.0 / (sig * T) ** 2
+        wv = np.asarray(data.vis, np.complex128) / (sig**2 * T)  # w_i V~_i = V_i / (sigma_i^2 T_i)
+        self.c0 = float(np.sum(np.abs(np.asarray(data.vis)) ** 2 / sig**2))
+        x0, x1 = _points(jnp.asarray(data.u), jnp.asarray(data.v), self.dx)
+        # A^H y = sum_i y_i exp(+2 pi i (u l + v m)): type 1, the opposite sign of visibilities_nufft
+        dirty = nufft1((n, n), jnp.asarray(wv), x0, x1, iflag=-1, eps=eps_setup)
+        psf = np.array(np.real(nufft1((2 * n, 2 * n), jnp.asarray(w + 0j), x0, x1, iflag=-1, eps=eps_setup)))
+        # offset -n (row/column 0) never enters a product on the n x n support; zeroed, the kernel is
+        # symmetric under dx -> -dx (mod 2n) and its FFT real
+        psf[0, :] = 0.0
+        psf[:, 0] = 0.0
+        self.dirty = jnp.asarray(np.real(np.asarray(dirty)))
+        self.psf_ft = jnp.asarray(np.real(np.fft.rfft2(np.fft.ifftshift(psf))))
+        self.psf_peak = float(psf[n, n])  # sum_i w_i
+
+    def apply_g(self, img):
+        """G img: the (n, n) image convolved with the weighted PSF (exact linear convolution)."""
+        n = self.n
+        pad = jnp.zeros((2 * n, 2 * n), jnp.float64).at[:n, :n].set(img)
+        return jnp.fft.irfft2(jnp.fft.rfft2(pad) * self.psf_ft, s=(2 * n, 2 * n))[:n, :n]
+
+    def chi2(self, sky):
+        img = sky * self.pb
+        return self.c0 + jnp.sum(img * (self.apply_g(img) - 2.0 * self.dirty))
+
+    def gauss_newton(self, sky, jac):
+        """(chi^2, g, H): g = J^T (G I - D) (half the gradient), H = J^T G J (the Gauss-Newton
+        Hessian of chi^2/2, identical to J_r^T J_r of the direct residuals), J = d I / d z."""
+        img = sky * self.pb
+        Ji = jac * self.pb[None]
+        r = self.apply_g(img) - self.dirty
+        GJ = jax.vmap(self.apply_g)(Ji)
+        c2 = self.c0 + jnp.sum(img * (r - self.dirty))
+        g = jnp.einsum("kij,ij->k", Ji, r)
+        H = jnp.einsum("kij,lij->kl", Ji, GJ)
+        return c2, g, 0.5 * (H + H.T)
+
 
 def image_noise_power_off_source(data: ImageData, source_radius_arcsec: float, smooth: int = 5) -> np.ndarray:
     """The observed image's own noise power spectrum: the masked periodogram of the image off the
@@ -594,16 +692,85 @@ def image_noise_power_off_source(data: ImageData, source_radius_arcsec: float, s
     return b2 * ndimage.uniform_filter(p / b2, size=smooth, mode="wrap")
 
 
+# ------------------------------------------------------------------- image memory budget
+DEFAULT_MEMORY_BUDGET_GB = 4.0  # [fit] memory_budget_gb: what an image-plane fit may hold
+MIN_PIXELS_PER_BEAM = 3.0  # a reduced image keeps >= 3 pixels per minor-axis FWHM (|B~|^2 < 1e-7 at Nyquist)
+
+
+def estimate_fit_bytes(npix: int, n_sub: int, n_free: int, n_data: Optional[int] = None) -> float:
+    """Peak memory [bytes] of a fit on an npix^2 model grid (:func:`sgdisc.plan.plan_fit`: ~30
+    float64 intermediates per sub-pixel and forward tangent, the Jacobian n_data x n_free, the
+    imported stack); n_data defaults to npix^2 (an image loss's band holds fewer)."""
+    from .plan import Limits, plan_fit
+
+    nd = int(npix) ** 2 if n_data is None else int(n_data)
+    return float(plan_fit(int(npix), int(n_sub), int(n_free), nd, limits=Limits(math.inf, math.inf)).peak_bytes)
+
+
+def _fourier_downsample(img: np.ndarray, f: int) -> np.ndarray:
+    """Band-limited resampling of an (N, N) image onto every f-th pixel (N/f even): the DFT cut to
+    the central (N/f)^2 frequencies. Samples stay point samples of the same function, at old pixel
+    f k, so the phase centre N/2 goes to N/(2f)."""
+    n = img.shape[0]
+    k = n // f
+    idx = np.r_[0 : k // 2, n - k // 2 : n]
+    F = np.fft.fft2(img)[np.ix_(idx, idx)]
+    return np.real(np.fft.ifft2(F)) / f**2
+
+
+def reduce_image_to_budget(data: ImageData, n_sub: int = 3, n_free: int = 6,
+                           budget_gb: float = DEFAULT_MEMORY_BUDGET_GB, field_arcsec: Optional[float] = None):
+    """(ImageData, info): the image as it is if its fit's estimate (:func:`estimate_fit_bytes`) fits
+    ``budget_gb``; else cropped about the phase centre to ``field_arcsec`` (the disc's field; even
+    size), then, if still over, Fourier-downsampled by the smallest integer factor that fits while
+    the beam keeps MIN_PIXELS_PER_BEAM pixels per minor FWHM (the Jy/beam values and the RMS are those
+    of the same band-limited map). ValueError naming ``fit.memory_budget_gb`` where nothing fits.
+    Nothing is compiled. info: npix, factor, pixel_arcsec, bytes, bytes_before."""
+    if not (isinstance(budget_gb, (int, float)) and math.isfinite(budget_gb) and budget_gb > 0):
+        raise ValueError(f"fit.memory_budget_gb: must be a positive number [GiB], got {budget_gb!r}")
+    budget = float(budget_gb) * 2.0**30
+    n0, pix = data.npix, data.pixel_arcsec
+    est = lambda n: estimate_fit_bytes(n, n_sub, n_free)  # noqa: E731
+    b0 = est(n0)
+    info = {"npix": n0, "factor": 1, "pixel_arcsec": pix, "bytes": b0, "bytes_before": b0, "cropped": False}
+    if b0 <= budget:
+        return data, info
+    nc = n0
+    if field_arcsec is not None:
+        nc = min(n0, 2 * int(math.ceil(0.5 * field_arcsec / pix)))
+    f_max = int(math.floor(data.beam.bmin / pix / MIN_PIXELS_PER_BEAM))
+    f = 1
+    while est(nc // f) > budget:
+        f += 1
+        if f > f_max:
+            need = est(int(math.ceil(nc * pix / (data.beam.bmin / MIN_PIXELS_PER_BEAM))))
+            raise ValueError(f"fit.memory_budget_gb: the image fit needs ~{need / 2**30:.3g} GiB even cropped to "
+                             f"{nc * pix:.3g}\" at {MIN_PIXELS_PER_BEAM:g} pixels per beam > the budget {budget_gb:g} GiB "
+                             "(raise fit.memory_budget_gb, or lower fit.n_sub or fit.r_out_max_au)")
+    if f > 1:  # a multiple of 2f, so that the downsampled grid is even with the centre on a sample
+        nc = min(2 * f * int(math.ceil(nc / (2 * f))), 2 * f * (n0 // (2 * f)))
+    c, h = n0 // 2, nc // 2
+    img = np.asarray(data.image, np.float64)[c - h : c - h + nc, c - h : c - h + nc]
+    if f > 1:
+        img = _fourier_downsample(img, f)
+    n1 = img.shape[0]
+    red = dataclasses.replace(data, image=np.ascontiguousarray(img), pixel_arcsec=pix * f)
+    info.update(npix=n1, factor=f, pixel_arcsec=pix * f, bytes=est(n1), cropped=nc < n0)
+    return red, info
+
+
 # ---------------------------------------------------------------------------- the problem
 class FitProblem:
     """Model + data + which parameters are free. ``init``: physical starting values (and the values
     of the fixed parameters), defaulting to DEFAULT_INIT; ``specs``: overrides of DEFAULT_SPECS
     (bounds, maps); ``loss``: "image" or "uv" (default from the data type); ``noise_power``: the
-    image loss's noise model (None: beam-correlated thermal; see :class:`ImageLoss`)."""
+    image loss's noise model (None: beam-correlated thermal; see :class:`ImageLoss`); ``uv_loss``:
+    the uv loss, "direct" (:class:`UVLoss`, a NUFFT at every visibility), "gridded"
+    (:class:`GriddedUVLoss`, the same chi^2 in O(grid)) or "auto" (:func:`choose_uv_loss`)."""
 
     def __init__(self, model: ThinDiscModel, data, free=("log_mdot", "r_out_au", "incl_deg", "pa_deg"),
                  init: Optional[dict] = None, specs: Optional[dict] = None, band_cut: float = 1e-3,
-                 noise_power=None):
+                 noise_power=None, uv_loss: str = "auto"):
         bad = [n for n in free if n not in PARAM_NAMES]
         if bad:
             raise ValueError(f"free: unknown parameter(s) {bad}; choose from {list(PARAM_NAMES)}")
@@ -626,8 +793,10 @@ class FitProblem:
         if isinstance(data, ImageData):
             self.loss = ImageLoss(data, model, band_cut, noise_power=noise_power)
             self.kind = "image"
+            self.uv_loss = None
         elif isinstance(data, VisData):
-            self.loss = UVLoss(data, model)
+            self.uv_loss = choose_uv_loss(uv_loss, data.n_vis, model.grid.npix)
+            self.loss = (GriddedUVLoss if self.uv_loss == "gridded" else UVLoss)(data, model)
             self.kind = "uv"
         else:
             raise ValueError("data must be ImageData or VisData")
@@ -658,6 +827,20 @@ class FitProblem:
 
     def whitened(self, z, m):
         return self.loss.whitened(self.sky(z, m))
+
+    @property
+    def gridded(self) -> bool:
+        return isinstance(self.loss, GriddedUVLoss)
+
+    def gauss_newton(self, z, m):
+        """(chi^2, g, H) at z: g = half the gradient of chi^2, H = the Gauss-Newton Hessian of
+        chi^2/2 (J_r^T J_r of the whitened residuals; J^T G J for the gridded uv loss), in z."""
+        if not self.gridded:
+            r, Jr = jax.jacfwd(lambda t: (self.whitened(t, m),) * 2, has_aux=True)(z)[::-1]
+            Jr = Jr.T
+            return jnp.sum(r * r), Jr @ r, Jr @ Jr.T
+        jac, sky = jax.jacfwd(lambda t: (self.sky(t, m),) * 2, has_aux=True)(z)
+        return self.loss.gauss_newton(sky, jnp.moveaxis(jac, -1, 0))
 
     def random_starts(self, key, n: int, spread: Optional[dict] = None) -> np.ndarray:
         """n starting points in z: the first is ``init``, the others drawn around it, uniformly within
@@ -744,6 +927,9 @@ def _make_solver(problem: FitProblem, solver: str, rtol: float, atol: float, max
             sol = optx.minimise(lambda z, a: scale * problem.chi2(z, a), opt, z0, m, max_steps=max_steps,
                                 throw=False)
             return sol.value, problem.chi2(sol.value, m), sol.stats["num_steps"], sol.result
+    elif solver == "lm" and problem.gridded:
+        # the gridded chi^2 has no residual vector: Levenberg-Marquardt on the normal equations
+        return _IntStatus(jax.jit(_lm_normal(problem, rtol, atol, max_steps)))
     elif solver == "lm":
         opt = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
 
@@ -778,6 +964,76 @@ def _make_solver(problem: FitProblem, solver: str, rtol: float, atol: float, max
     else:
         raise ValueError(f"solver must be 'bfgs', 'lm' or 'lbfgs', got {solver!r}")
     return jax.jit(run)
+
+
+class _IntStatus:
+    """A runner whose result is an integer code (0 successful, 1 max steps, 2 stalled)."""
+
+    def __init__(self, f):
+        self.f = f
+
+    def __call__(self, *a):
+        return self.f(*a)
+
+
+LM_STATUS = {0: "successful", 1: "max_steps_reached", 2: "stalled"}
+
+
+def _lm_normal(problem: FitProblem, rtol: float, atol: float, max_steps: int):
+    """Levenberg-Marquardt on the Gauss-Newton normal equations, for a loss given as (chi^2, g, H)
+    rather than residuals (the gridded uv chi^2). It follows ``optimistix.LevenbergMarquardt`` step
+    for step (so that both land in the same basin of a multimodal chi^2), on f = chi^2 / (2 n_data):
+
+        (s H + (1/t) 1) delta = -s g,   s = 1/n_data,  g = J^T (G I - D),  H = J^T G J,
+
+    t the trust-region step size (1 at the start); the gain ratio rho = (f - f(z + delta)) / pred,
+    pred = -s (g.delta + delta^T H delta / 2): the step is accepted for rho >= 0.01, t *= 3.5 for rho > 0.99, t *= 0.25 on rejection (optimistix.ClassicalTrustRegion's Gould
+    et al. constants). Terminates on an accepted step with max |dz| / (atol + rtol |z|) < 1 and
+    |df| < atol + rtol f (optimistix's Cauchy test, on f instead of each residual), or when the
+    Gauss-Newton decrement g^T H^-1 g (the chi^2 decrease a full step would give) is below
+    n_data (atol + rtol f); 'stalled' when t falls below 1e-12 (a kink: no step lowers chi^2).
+    The Jacobian is computed only at accepted points (optimistix recomputes it at every trial)."""
+    n = float(problem.n_data)
+    sc = 1.0 / n
+
+    def decrement(g, H):
+        d = jnp.maximum(jnp.diag(H), 1e-300)
+        s = 1.0 / jnp.sqrt(d)  # Jacobi scaling: the decrement is invariant, the solve better conditioned
+        Hs = H * s[:, None] * s[None, :]
+        return jnp.dot(g * s, jnp.linalg.solve(Hs + 1e-12 * jnp.eye(g.size), g * s))
+
+    def run(z0, m):
+        c0, g0, H0 = problem.gauss_newton(z0, m)
+
+        def cond(st):
+            return st[-1] < 0
+
+        def body(st):
+            z, c, g, H, t, k, status = st
+            delta = jnp.linalg.solve(sc * H + jnp.eye(g.size) / t, -sc * g)
+            zt = z + delta
+            ct = problem.chi2(zt, m)
+            pred = -sc * (jnp.dot(g, delta) + 0.5 * delta @ H @ delta)  # predicted decrease of f
+            df = 0.5 * sc * (c - ct)  # actual decrease of f
+            ok = jnp.isfinite(ct) & (df >= 0.01 * pred)
+            good = ok & (df > 0.99 * pred)
+            c2, g2, H2 = jax.lax.cond(ok, lambda q: problem.gauss_newton(q, m), lambda q: (c, g, H), zt)
+            finite = jnp.all(jnp.isfinite(g2)) & jnp.all(jnp.isfinite(H2)) & jnp.isfinite(c2)
+            t2 = t * jnp.where(ok, jnp.where(good, 3.5, 1.0), 0.25)
+            f2 = 0.5 * sc * c2
+            cauchy = ok & (jnp.max(jnp.abs(delta) / (atol + rtol * jnp.abs(zt))) < 1.0) & (
+                jnp.abs(df) < atol + rtol * jnp.abs(f2))
+            done = cauchy | (decrement(g2, H2) <= n * atol + rtol * c2)
+            k2 = k + 1
+            status2 = jnp.where(~finite, 2, jnp.where(done, 0, jnp.where(t2 < 1e-12, 2, jnp.where(k2 >= max_steps, 1, -1))))
+            return jnp.where(ok, zt, z), c2, g2, H2, t2, k2, status2
+
+        s0 = jnp.where(~jnp.isfinite(c0), 2, -1)
+        st = (z0, c0, g0, H0, jnp.asarray(1.0), 0, s0)
+        z, c, g, H, t, k, status = jax.lax.while_loop(cond, body, st)
+        return z, c, k, status
+
+    return run
 
 
 def _phys(problem, z) -> dict:
@@ -815,8 +1071,11 @@ def laplace(problem: FitProblem, z, m, hessian: str = "gauss-newton") -> dict:
         ok = bool(np.all(np.linalg.eigvalsh(H) > 0))
         why = "" if ok else "not positive definite"
     if not ok:
-        J = np.asarray(jax.jit(jax.jacfwd(lambda t: problem.whitened(t, m)))(z))
-        H = J.T @ J
+        if problem.gridded:  # J^T G J of the gridded chi^2 (= J_r^T J_r of the direct residuals)
+            H = np.asarray(jax.jit(lambda t: problem.gauss_newton(t, m)[2])(z))
+        else:
+            J = np.asarray(jax.jit(jax.jacfwd(lambda t: problem.whitened(t, m)))(z))
+            H = J.T @ J
         used = "gauss-newton" if hessian == "gauss-newton" else f"gauss-newton (exact Hessian {why})"
     evals = np.linalg.eigvalsh(H)
     cov_z = np.linalg.pinv(H) if evals.min() <= 0 else np.linalg.inv(H)
@@ -904,9 +1163,10 @@ def fit_m(problem: FitProblem, m: int, z_starts: np.ndarray, solver: str = "lm",
         z, c2, ns, res = runner(jnp.asarray(z0, jnp.float64), float(m))
         z = np.asarray(z)
         c2 = float(c2)
-        if solver == "lbfgs":
-            name = "successful" if int(res) == 0 else "max_steps_reached"
-            msg = name if name == "successful" else f"the maximum number of steps ({max_steps}) was reached"
+        if solver == "lbfgs" or isinstance(runner, _IntStatus):
+            name = LM_STATUS.get(int(res), "max_steps_reached")
+            msg = {"successful": name, "stalled": "stalled: no step lowers chi^2 (a kink) or a non-finite chi^2"}.get(
+                name, f"the maximum number of steps ({max_steps}) was reached")
         else:
             name, msg = _result_message(res)
         conv = name == "successful" and np.isfinite(c2)

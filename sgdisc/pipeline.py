@@ -169,8 +169,11 @@ def _observe_all(cfg, out, disc, scn, sky, timings, *, write, previews, log, rid
             from .run_io import write_frequency
 
             write_frequency(out, fr, rid)
+            resid = _residual_map(fr.obs, fr.sky_null, fr.blind_extras, scn.scenes[f], geom_sky)
+            if resid is not None:
+                _write_residual(out / f"resid_{fr.tag}.fits", fr.obs, resid, rid)
             if previews:
-                _write_preview(out, cfg, fr, scn, sky, disc, geom_sky)
+                _write_preview(out, cfg, fr, sky, disc, resid)
         log(log_line(fr, model_err))
         if fr.blind is not None:
             log(f"  {fr.tag}: blind search: {_verdict(fr.blind)}")
@@ -178,11 +181,29 @@ def _observe_all(cfg, out, disc, scn, sky, timings, *, write, previews, log, rid
     return per_freq
 
 
-def _write_preview(out, cfg, fr, scn, sky, disc, geom_sky) -> None:
+def _write_residual(path, obs, resid, rid) -> None:
+    """resid_<freq>GHz.fits: the residual map (image minus the axisymmetric model, as the blind
+    search sees it: uv mode, the dirty image of V - V_axi; beam mode, the image minus its ring
+    average) on the observation's grid and WCS [Jy/beam]."""
+    import dataclasses
+
+    from astropy.io import fits
+
+    from .observe import write_observation
+
+    write_observation(path, dataclasses.replace(obs, image=np.asarray(resid, dtype=np.float64)), run_id=rid)
+    with fits.open(path, mode="update") as hdul:
+        h = hdul[0].header
+        h["OBJECT"] = "sgdisc residual map"
+        h["IMTYPE"] = ("residual", "image - axisymmetric model (blind search)")
+        h.add_history("residual map: " + ("dirty image of V - V_axi (the visibility ring fit)" if obs.mode == "uv"
+                                          else "observed image minus its ring average"))
+
+
+def _write_preview(out, cfg, fr, sky, disc, resid) -> None:
     """preview_<freq>GHz.png (sgdisc.previews)."""
     s, d, e = cfg["scene"], cfg["disc"], fr.entry
     f, p_det = e["freq_ghz"], e["p_detect_spiral"]
-    resid = _residual_map(fr.obs, fr.sky_null, fr.blind_extras, scn.scenes[f], geom_sky)
     _preview(out / f"preview_{fr.tag}.png", fr.sky.image, fr.obs.image, sky.pixel_arcsec, fr.sigma_image, fr.obs.beam,
              f"{f:g} GHz, {s['array']}, {s['time_s'] / 3600:g} h, {s['distance_pc']:g} pc; "
              f"Mdot = {d['mdot_msun_yr']:.3g} Msun/yr, R = {d['r_out_au']:g} au; oracle S/N_spiral = "

@@ -42,6 +42,7 @@ def test_worker_exits_when_its_driver_dies():
     assert not _alive(pid), "the worker outlived its driver"
 
 
+@pytest.mark.extended  # end to end, run by .ci/run after the default suite (issue 13: default suite <= 6 min)
 def test_every_point_failed_exits_1(tmp_path, capsys):
     cfg = tmp_path / "bad.toml"
     cfg.write_text('[scan]\nquantities = ["disc"]\n[axes]\nr_out_au = [0.5, 0.8]\n[fixed]\nmdot_msun_yr = 1e-7\n')

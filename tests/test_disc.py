@@ -209,7 +209,8 @@ def _fd(f, x, i, h):
     return (f(*xp) - f(*xm)) / (2 * h)
 
 
-@pytest.mark.parametrize("preset", ["physical", "hall2016"])
+# hall2016 in the extended tier (.ci/run): the same implicit-gradient code as physical, another residual
+@pytest.mark.parametrize("preset", ["physical", pytest.param("hall2016", marks=pytest.mark.extended)])
 def test_gradients_match_finite_differences(preset):
     """Implicit differentiation through the root vs central differences (float64)."""
 

@@ -299,6 +299,7 @@ n_radii = 128
 """
 
 
+@pytest.mark.extended  # end to end, run by .ci/run after the default suite (issue 13: default suite <= 6 min)
 def test_cli_fits_a_beam_mode_image_and_writes_everything(tmp_path, monkeypatch, capsys):
     """`sgdisc fit OBS.fits --config scene.toml --out fit/` on a beam-mode observation of the thin
     model itself (beam noise of the observe stage, seed 3): the fit recovers the truth within

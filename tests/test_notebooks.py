@@ -64,6 +64,7 @@ def stop_background():
         _pool.shutdown(wait=False, cancel_futures=True)
 
 
+@pytest.mark.extended  # end to end, run by .ci/run after the default suite (issue 13: default suite <= 6 min)
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[os.path.basename(p) for p in NOTEBOOKS])
 def test_notebook_executes(path):
     pytest.importorskip("nbformat")

@@ -61,6 +61,7 @@ def test_casa_uvfits_of_the_hyperion_disc_reads_with_casa_noise():
     assert 0.3 * truth["hyperion"]["flux_jy"] < amp0 < 1.05 * truth["hyperion"]["flux_jy"]
 
 
+@pytest.mark.extended  # end to end, run by .ci/run after the default suite (issue 13: default suite <= 6 min)
 def test_fit_to_hyperion_casa_data_recovers_r_out_and_says_the_fit_is_poor():
     """The uv fit (physical preset, semi-analytic temperatures, m = 6 fixed, free log Mdot, R_out, PA,
     one start 0.3 dex and 20 % off) on case C: R_out within 10 % of the truth, and the goodness of

@@ -64,6 +64,19 @@ def test_cli_tiny_scene_writes_everything(tiny_run):
                       "n_real", "best_m", "status", "method"}
     assert b["n_null"] == 200 and b["status"] in ("ok", "not resolved") and 0 <= b["p_detected"] <= 1
     assert o["sigma_thermal_jy_beam"] > 0 and o["sigma_image_jy_beam"] > 0 and "oracle" in o["snr_spiral_note"]
+    # the residual map the blind search sees, written for the observer (resid_<freq>GHz.fits): in beam
+    # mode the written image minus its ring average (face-on, centred), on the image's WCS
+    assert (out / "resid_345GHz.fits").is_file() == (b["status"] == "ok")
+    if b["status"] == "ok":
+        from sgdisc import detect
+
+        r = np.squeeze(fits.getdata(out / "resid_345GHz.fits")).astype(np.float64)
+        img = np.squeeze(fits.getdata(out / "obs_345GHz.fits")).astype(np.float64)
+        hr = fits.getheader(out / "resid_345GHz.fits")
+        assert hr["IMTYPE"] == "residual" and r.shape == img.shape and hr["CRVAL1"] == h["CRVAL1"]
+        geom = detect.disc_geometry(img.shape, abs(h["CDELT2"]) * 3600.0, 0.0, 0.0)
+        expected = img - np.asarray(detect.azimuthal_average(img, geom))
+        assert np.max(np.abs(r - expected)) < 1e-6 * np.max(img) and np.std(r) > 1e-3 * np.max(img)
     assert 0 < s["disc"]["q"] < 1 and s["disc"]["mass_msun"] == pytest.approx(s["disc"]["q"])
     for stage in ("disc", "structure", "temperature", "images", "observe", "detect", "total"):
         assert s["timings_s"][stage] >= 0
@@ -251,3 +264,21 @@ def test_grid_over_the_cell_limit_is_coarsened_to_the_finest_that_fits():
     fid = {"grid_beam_au": {"value": 20.0, "reason": "test"}}  # fits: unchanged
     pipeline._build_capped(prof, spiral, dustp, fid, max_cells=2e5)
     assert fid["grid_beam_au"] == {"value": 20.0, "reason": "test"}
+
+
+def test_residual_map_fits_keeps_the_observation_wcs(tmp_path):
+    """resid_<freq>GHz.fits (pipeline._write_residual): the residual on the observation's own grid and
+    WCS, labelled as a residual; the data as given."""
+    from sgdisc.observe import Scene, SkyModel, observe, write_observation
+
+    sky = SkyModel(np.zeros((32, 32)), 0.05, 345.0, dec_deg=-30.0)
+    obs = observe(sky, Scene(freq_ghz=345.0, array="C40-3", time_s=600.0, dec_deg=-30.0), None,
+                  mode="beam", add_noise=False)
+    resid = np.random.default_rng(1).normal(size=obs.image.shape)
+    write_observation(tmp_path / "obs.fits", obs)
+    pipeline._write_residual(tmp_path / "resid.fits", obs, resid, "abc")
+    h0, h1 = fits.getheader(tmp_path / "obs.fits"), fits.getheader(tmp_path / "resid.fits")
+    for k in ("CRVAL1", "CRVAL2", "CRPIX1", "CRPIX2", "CDELT1", "CDELT2", "BMAJ", "BUNIT", "RESTFRQ"):
+        assert h1[k] == h0[k], k
+    assert h1["IMTYPE"] == "residual" and h1["SGRUNID"] == "abc" and "residual" in h1["OBJECT"]
+    np.testing.assert_allclose(np.squeeze(fits.getdata(tmp_path / "resid.fits")), resid, rtol=1e-6, atol=1e-9)

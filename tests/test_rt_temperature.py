@@ -64,6 +64,7 @@ def test_semi_analytic_image_gradient(grid):
     assert float(g) == pytest.approx(float(fd), rel=1e-5) and float(g) > 0
 
 
+@pytest.mark.extended  # ~35 CPU s of compilation; the 3D MC's phi-averaging stays in the default run (test_mcrt_3d_hybrid_averages_energy_over_phi)
 def test_mcrt_2d_equals_3d_on_axisymmetric_density(grid):
     """mcrt-2d (phi-averaged) and mcrt-3d agree within MC noise on an axisymmetric model."""
     silicate = rio.read_dustkappa(REF / "dustkappa_silicate.inp")
@@ -150,7 +151,7 @@ def test_mcrt_3d_hybrid_equals_2d_on_an_axisymmetric_thick_disc(grid):
     _hybrid_vs_2d_thick(grid, 1.0, 20_000, 0.03)
 
 
-@pytest.mark.slow  # default suite <= 6 min (issue 13): the 3D hybrid's fill-in against 2D; the default run keeps test_mcrt_2d_equals_3d_on_axisymmetric_density
+@pytest.mark.slow  # default suite <= 6 min (issue 13): the 3D hybrid's fill-in against 2D; CI keeps test_mcrt_2d_equals_3d_on_axisymmetric_density (extended tier)
 def test_mcrt_3d_hybrid_equals_2d_on_a_less_thick_disc(grid):
     """The cheaper version of the test above (~10 s of MC instead of ~80 s): the same disc with a
     tenth of the dust (tau 10x lower, still 11 filled cells per phi slice: the fill-in and its
@@ -343,6 +344,7 @@ def test_semi_analytic_midplane_star_none_unchanged(hall_disc):
     assert np.all(T3s > T3)
 
 
+@pytest.mark.extended  # ~20 CPU s; the same temperature is differentiated in the default run through test_semi_analytic_image_gradient
 def test_semi_analytic_midplane_gradient_wrt_mdot():
     """d/d ln Mdot of the star + accretion midplane T through the disc solver: finite and equal to
     a central finite difference (the root's implicit derivative, the interpolation and the
@@ -370,6 +372,7 @@ def test_semi_analytic_midplane_gradient_wrt_mdot():
     assert np.isfinite(g0) and g0 > 0
 
 
+@pytest.mark.extended  # ~30 CPU s; the heat source itself stays in the default run (test_accretion_heat_source_total_and_distribution)
 def test_dust_temperature_accretion_heating_path(grid):
     """dust_temperature('mcrt-2d', accretion_heating=True) builds the disc's heat source (phi-summed)
     and the MC carries it: emitted = L_star + L_heat exactly; error paths name the parameter."""

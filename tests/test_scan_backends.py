@@ -35,6 +35,7 @@ def cluster():
         yield c
 
 
+@pytest.mark.extended  # end to end, run by .ci/run after the default suite (issue 13: default suite <= 6 min)
 def test_local_processes_identical(plugin_module, tmp_path):
     """Spawned worker processes, with a plugin set that the workers must import themselves."""
     ref = tmp_path / "serial.h5"
@@ -75,6 +76,7 @@ def test_dask_scheduler_address_and_resume_across_backends(serial_ref, cluster, 
     assert sha256(half) == sha256(serial_ref)
 
 
+@pytest.mark.extended  # end to end, run by .ci/run after the default suite (issue 13: default suite <= 6 min)
 def test_dead_worker_leaves_points_missing_not_a_crash(plugin_module, tmp_path, capsys):
     """A worker process that dies (os._exit in the middle of chunk 2) breaks the pool: the chunks
     caught in it are retried one at a time in fresh pools, chunk 2 (which kills every worker) is

@@ -19,6 +19,10 @@ fixed parameters and the starting point) plus an optional ``[fit]`` table:
     image_rms_jy_beam = 2.0e-5  # the image's RMS where its FITS has no NOISERMS (CASA's images)
     image_noise = "auto"        # image loss noise: "thermal" (beam-shaped, the RMS), "image" (the image's
                                 # own power spectrum off the source), "auto" (image for CLEANed images)
+    uv_loss = "auto"            # --uv: "direct" (NUFFT at every visibility), "gridded" (the same chi^2 in
+                                # O(grid): dirty image + PSF), "auto" (gridded from 1 visibility per model pixel)
+    memory_budget_gb = 4.0      # image fits: an image whose fit would exceed it is cropped to the disc's
+                                # field and Fourier-downsampled (>= 3 pixels per beam), else refused
 
 Writes fit.json (best fit, 1-sigma Laplace errors and intervals, covariance, goodness of fit,
 profile over m, every start with its status), model.fits and residual.fits (Jy/beam, on the
@@ -33,7 +37,8 @@ import pathlib
 import time
 
 FIT_KEYS = ("free", "m", "n_starts", "solver", "max_steps", "hessian", "seed", "band_cut", "n_sub",
-            "r_out_max_au", "star", "bounds", "n_radii", "image_rms_jy_beam", "image_noise")
+            "r_out_max_au", "star", "bounds", "n_radii", "image_rms_jy_beam", "image_noise", "uv_loss",
+            "memory_budget_gb")
 
 
 # what experiments/othercode_fit.py measured on data made by other codes (docs/fit.md)
@@ -70,7 +75,7 @@ def _fit_options(doc: dict, cfg: dict) -> dict:
             "m": [int(m_cfg)] if m_cfg != "auto" else [2, 4, 6, 8, 10], "n_starts": 4, "solver": "lm",
             "max_steps": 200, "hessian": "gauss-newton", "seed": 0, "band_cut": 1e-3, "n_sub": 3,
             "r_out_max_au": 2.0 * cfg["disc"]["r_out_au"], "star": True, "bounds": {}, "n_radii": 256,
-            "image_rms_jy_beam": None, "image_noise": "auto"}
+            "image_rms_jy_beam": None, "image_noise": "auto", "uv_loss": "auto", "memory_budget_gb": 4.0}
     opts.update(f)
     if not isinstance(opts["free"], list) or not all(isinstance(x, str) for x in opts["free"]):
         raise ValueError("fit.free: must be a list of parameter names")
@@ -99,6 +104,11 @@ def _fit_options(doc: dict, cfg: dict) -> dict:
         raise ValueError("fit.star: must be true or false")
     if opts["image_noise"] not in ("auto", "thermal", "image"):
         raise ValueError(f"fit.image_noise: must be 'auto', 'thermal' or 'image', got {opts['image_noise']!r}")
+    if opts["uv_loss"] not in ("auto", "direct", "gridded"):
+        raise ValueError(f"fit.uv_loss: must be 'auto', 'direct' or 'gridded', got {opts['uv_loss']!r}")
+    b = opts["memory_budget_gb"]
+    if not (isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b) and b > 0):
+        raise ValueError(f"fit.memory_budget_gb: must be a positive number [GiB], got {b!r}")
     r = opts["image_rms_jy_beam"]
     if r is not None and not (isinstance(r, (int, float)) and not isinstance(r, bool) and math.isfinite(r) and r > 0):
         raise ValueError(f"fit.image_rms_jy_beam: must be a positive number [Jy/beam], got {r!r}")
@@ -164,7 +174,7 @@ def build_problem(cfg: dict, opts: dict, data, image_data=None):
             r_src = 1.3 * cfg["disc"]["r_out_au"] / cfg["scene"]["distance_pc"]
             noise_power = fit.image_noise_power_off_source(data, r_src)
     return fit.FitProblem(model, data, free=tuple(opts["free"]), init=init, specs=specs, band_cut=opts["band_cut"],
-                          noise_power=noise_power)
+                          noise_power=noise_power, uv_loss=opts.get("uv_loss", "auto"))
 
 
 def run_fit(args) -> int:
@@ -186,6 +196,16 @@ def run_fit(args) -> int:
     if rms is not None and not (math.isfinite(rms) and rms > 0):
         raise ValueError(f"image-rms: must be a positive number [Jy/beam], got {rms!r}")
     img = fit.read_image_data(args.obs, rms_jy_beam=rms) if args.obs is not None else None
+    reduced = None
+    if img is not None and args.uv is None:  # the image fit's memory, before anything is compiled
+        field = 2.3 * opts["r_out_max_au"] / cfg["scene"]["distance_pc"] + 0.4
+        img, reduced = fit.reduce_image_to_budget(img, opts["n_sub"], len(opts["free"]), opts["memory_budget_gb"],
+                                                  field)
+        opts["image_reduction"] = reduced
+        if reduced["cropped"] or reduced["factor"] > 1:
+            log(f"  note: the image fit would need ~{reduced['bytes_before'] / 2**30:.3g} GiB > fit.memory_budget_gb = "
+                f"{opts['memory_budget_gb']:g}: fitted on {reduced['npix']}^2 pixels of {reduced['pixel_arcsec']:.4g}\" "
+                f"(cropped to the disc's field, downsampled x{reduced['factor']}; ~{reduced['bytes'] / 2**30:.3g} GiB)")
     if args.uv is not None:
         data = fit.read_vis_data(args.uv)
     if args.uv is not None and img is not None:
@@ -207,7 +227,7 @@ def run_fit(args) -> int:
 
     plan_fit(prob.model.grid.npix, prob.model.grid.n_sub, len(prob.free), prob.n_data,  # one line over the limit
              limits=default_limits(getattr(args, "max_memory_gb", None)))
-    log(f"sgdisc fit: {prob.kind} loss, {prob.n_data} data, free {', '.join(prob.free)}, m in {opts['m']}, "
+    log(f"sgdisc fit: {prob.kind} loss{'' if prob.uv_loss is None else ' (' + prob.uv_loss + ')'}, {prob.n_data} data, free {', '.join(prob.free)}, m in {opts['m']}, "
         f"{opts['n_starts']} starts, solver {opts['solver']}; model grid {prob.model.grid.npix}^2 x "
         f"{prob.model.grid.pixel_arcsec:.4g}\"")
     res = fit.fit(prob, m_values=opts["m"], n_starts=opts["n_starts"], key=jax.random.PRNGKey(opts["seed"]),
@@ -242,6 +262,11 @@ def run_fit(args) -> int:
         return a[None, None] if shape is not None else a
 
     h2 = hdr.copy()
+    if reduced is not None and (reduced["cropped"] or reduced["factor"] > 1):  # the reduced grid's WCS
+        n1, f = img.npix, reduced["factor"]
+        for ax, flipped in ((1, hdr.get("CDELT1", -1) > 0), (2, hdr.get("CDELT2", 1) < 0)):
+            h2[f"CDELT{ax}"] = float(hdr[f"CDELT{ax}"]) * f
+            h2[f"CRPIX{ax}"] = float(n1 - n1 // 2 if flipped else n1 // 2 + 1)  # the phase centre at n1 // 2
     h2["OBJECT"] = "sgdisc fit model"
     afits.PrimaryHDU(put(model_img), header=h2).writeto(out / "model.fits", overwrite=True)
     h2["OBJECT"] = "sgdisc fit residual (data - model)"

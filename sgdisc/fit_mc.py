@@ -1,0 +1,473 @@
+"""The Monte Carlo outer loop of the fit: a defect correction for the thin-disc forward model
+(docs/fit.md, "Data sgdisc did not make"; issue 16).
+
+The fit's forward model ``thin(theta)`` (:class:`sgdisc.fit.ThinDiscModel`: one semi-analytic
+temperature per radius, the exact formal solution of a thin vertically isothermal disc) is fast
+and differentiable but not the model ``sgdisc run`` computes at high fidelity, ``full(theta)``:
+the 3D density of :mod:`sgdisc.structure`, Monte Carlo radiative-equilibrium temperatures
+(:func:`sgdisc.rt.dust_temperature`, diffusion fill-in of the optically thick interior, as in
+``sgdisc.run_model``) and the ray-traced image (:func:`sgdisc.rt.render_image`). The outer loop
+fits with the cheap model and corrects it with the expensive one, held fixed:
+
+    theta_{k+1} = argmin_theta chi^2[ thin(theta) + D_k ],    D_k = full(theta_k) - thin(theta_k)
+
+(defect correction, e.g. Stetter 1978, Numer. Math. 29, 425; Boehmer, Hemker & Stetter 1984). A
+fixed point theta* has thin(theta*) + D = full(theta*) and J_thin^T W r = 0 for the full model's
+residual r = data - full(theta*): it is the full model's best fit where that residual is noise
+or the two Jacobians agree, reached without differentiating through the Monte Carlo (otherwise it
+is off by ~ (J^T W J)^-1 (J_full - J_thin)^T W r). It converges where the thin model's Jacobian is
+close to the full one's (contraction factor ~ ||1 - J_thin^+ J_full||).
+
+Where D lives (``correction="image"``): in the **disc frame**. full and thin are rendered face-on
+at PA = 0 and no offset, on a grid ``oversample`` times finer than the model's, and D is carried
+as surface brightness in disc-plane coordinates: at parameters theta each sub-sample of the
+model's pixels is mapped to the disc plane (:func:`sgdisc.rt.thin.sky_to_disc`) and D is sampled
+there (bilinear). So D turns and moves with the disc when PA, dx, dy change (a correction fixed in
+the sky frame, or a fixed visibility offset, would pin the spiral's phase and the centre to
+theta_k's values and pull the refit towards them); it is exact for rotations and shifts and
+first-order for changes of inclination (the thin model's 1/cos i optical depth is not applied to
+D). The star is left out of D (both models put it at the disc centre). Resampling the fine
+reference image onto the model's coarse sub-samples is not the model's own coarse rendering (the
+thin model's n_sub = 3 point samples of 12 au pixels miss part of the steep inner disc: 7 % rms
+on case C), so D also carries a fixed sky-frame term S_k[thin_ref(theta_k)] - thin(theta_k)
+(S_k: the sampler at theta_k): with it, thin(theta_k) + D = S_k[full(theta_k)] exactly, and a
+fixed point is a best fit of the sampled full model.
+
+``correction="t_table"`` is the simpler variant: the thin model takes the Monte Carlo's
+**emission temperature** at theta_k as a fixed T(R) (:func:`emission_temperature_table`:
+B(T_em)(1 - e^-tau) = the column's formal solution face-on at the observing frequency); it
+corrects the temperature, not the structure. ``"both"``: the t_table in the thin model plus D of
+what remains (the thin model's Jacobian then carries the Monte Carlo temperature).
+
+Stopping rule: stop after iteration k >= 1 when |log Mdot_k - log Mdot_(k-1)| < the Laplace 1-sigma
+of log Mdot_k (or ``tol_log_mdot``, if larger), or after ``n_outer`` corrections; a refit whose
+optimiser did not converge stops the loop unconverged. Every iteration (0: the plain thin fit) is
+recorded with its parameters, errors, chi^2/dof, Monte Carlo packets and noise, and times.
+
+Monte Carlo noise: the temperature's K/2 independent part runs (``TemperatureResult.parts``) give
+the image noise of D (:func:`sgdisc.fidelity.mc_image_noise`'s estimator); its expected chi^2 in
+the loss, ``mc_noise_chi2`` = E[chi^2(n_MC)], is recorded: packets are enough when it is small
+against the number of data (the MC noise then does not move the fit).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import constants as const
+from . import fit as _fit
+
+__all__ = ["DiscFrameCorrection", "FullImage", "OuterIteration", "MCLoopResult", "full_model_image",
+           "thin_reference_image", "thin_sky_no_star", "emission_temperature_table", "fit_with_mc_correction", "CORRECTIONS"]
+
+CORRECTIONS = ("image", "t_table", "both")
+
+
+# ------------------------------------------------------------------------------ the correction
+@dataclasses.dataclass(frozen=True, eq=False)
+class DiscFrameCorrection:
+    """A fixed additive correction D to the thin model's sky, in the disc frame.
+
+    image: (n, n) [Jy per pixel of ``pixel_arcsec``], the disc seen face-on at PA = 0 with its
+    centre at the image centre ((n - 1)/2, (n - 1)/2), column index to the west, row to the north
+    (the thin model's conventions, :mod:`sgdisc.rt.thin`). :meth:`sky` samples it on a model grid
+    for parameters p: pixel (i, j) of the reference image holds the disc-plane point
+    x = Y_ref, y = -X_ref (``sky_to_disc`` at PA = 0, i = 0), X_ref = (i - (n - 1)/2) px.
+    sky_fixed: optional (npix, npix) [Jy/pixel] added on the model grid as it is (the loop's
+    resampling term, which makes thin + D equal the sampled full model exactly at theta_k)."""
+
+    image: np.ndarray
+    pixel_arcsec: float
+    sky_fixed: Optional[np.ndarray] = None
+
+    @property
+    def flux_jy(self) -> float:
+        return float(np.sum(self.image)) + (0.0 if self.sky_fixed is None else float(np.sum(self.sky_fixed)))
+
+    def sky(self, grid, p, distance_pc, l0=0.0, m0=0.0):
+        """D on ``grid`` (:class:`sgdisc.rt.thin.PixelGrid`) [Jy/pixel] for physical parameters p
+        (incl_deg, pa_deg, dx_arcsec, dy_arcsec; jnp, differentiable): the mean over each pixel's
+        n_sub x n_sub sub-samples of the bilinearly interpolated surface brightness of D at the
+        disc-plane point the sub-sample sees; (l0, m0): the grid centre's offset from the phase
+        centre (``ThinDiscModel.centre_offset_arcsec``)."""
+        from jax.scipy.ndimage import map_coordinates
+
+        from .rt.thin import sky_to_disc
+
+        X, Y = grid.subsample_xy()
+        x, y = sky_to_disc(jnp.asarray(X), jnp.asarray(Y), distance_pc, p["incl_deg"], p["pa_deg"],
+                           p["dx_arcsec"] - l0, p["dy_arcsec"] - m0)
+        scale = const.ARCSEC * distance_pc * const.PC
+        x_ref, y_ref = -y / scale, x / scale  # (X_ref, Y_ref) [arcsec] in the face-on, PA = 0 frame
+        n = self.image.shape[0]
+        col = x_ref / self.pixel_arcsec + (n - 1) / 2.0
+        row = y_ref / self.pixel_arcsec + (n - 1) / 2.0
+        s = map_coordinates(jnp.asarray(self.image), [row, col], order=1, mode="constant", cval=0.0)
+        s = s * (grid.pixel_arcsec / self.pixel_arcsec) ** 2  # Jy per reference pixel -> per model pixel
+        k, nm = grid.n_sub, grid.npix
+        out = s.reshape(nm, k, nm, k).mean(axis=(1, 3))
+        return out if self.sky_fixed is None else out + jnp.asarray(self.sky_fixed)
+
+
+# ---------------------------------------------------------------------------- the two models
+@dataclasses.dataclass(frozen=True, eq=False)
+class FullImage:
+    """sgdisc's full model at one theta, face-on at PA = 0 in the disc frame: ``image`` (n, n)
+    [Jy/pixel of ``pixel_arcsec``, the star left out], ``noise`` (P, n, n) the Monte Carlo part
+    deviations (sum_p noise_p noise_p^T estimates the image's MC covariance; None without parts),
+    ``t_table`` (R_cm, T_em) the emission temperature, the packets, grid shape and wall times."""
+
+    image: np.ndarray
+    pixel_arcsec: float
+    noise: Optional[np.ndarray]
+    t_table: Optional[tuple]
+    n_packets: int
+    grid_shape: tuple
+    mc_seconds: float
+    image_seconds: float
+    info: dict = dataclasses.field(default_factory=dict)
+
+
+def _reference_grid(model, oversample: int):
+    from .rt import thin
+
+    g = model.grid
+    return thin.PixelGrid(npix=int(g.npix * oversample), pixel_arcsec=g.pixel_arcsec / oversample, n_sub=g.n_sub)
+
+
+def _face_on(p: dict) -> dict:
+    return {**p, "incl_deg": jnp.asarray(0.0), "pa_deg": jnp.asarray(0.0), "dx_arcsec": jnp.asarray(0.0),
+            "dy_arcsec": jnp.asarray(0.0)}
+
+
+def thin_reference_image(model, p: dict, m, oversample: int = 3) -> np.ndarray:
+    """thin(theta) face-on at PA = 0, centred, without the star, on the reference grid (the model's
+    pixels / ``oversample``) [Jy/pixel]: the thin half of D."""
+    from .rt import thin
+
+    q = _face_on(p)
+    img = thin.thin_disc_image(model.profile(q), model.spiral(m), [model.freq_ghz], _reference_grid(model, oversample),
+                               distance_pc=model.distance_pc, a_max_cm=q["a_max_mm"] * 0.1,
+                               dust_to_gas=q["dust_to_gas"], t_irr=q["t_irr_k"], star=model.star,
+                               star_in_image=False, t_scale=q["t_scale"], t_table=model.t_table)
+    return np.asarray(img[0])
+
+
+def thin_sky_no_star(model, p: dict, m) -> np.ndarray:
+    """thin(theta) on the model grid [Jy/pixel] without the star (``ThinDiscModel.sky`` less the star)."""
+    from .rt import thin
+
+    l0, m0 = model.centre_offset_arcsec
+    img = thin.thin_disc_image(model.profile(p), model.spiral(m), [model.freq_ghz], model.grid,
+                               distance_pc=model.distance_pc, incl_deg=p["incl_deg"], pa_deg=p["pa_deg"],
+                               dx_arcsec=p["dx_arcsec"] - l0, dy_arcsec=p["dy_arcsec"] - m0,
+                               a_max_cm=p["a_max_mm"] * 0.1, dust_to_gas=p["dust_to_gas"], t_irr=p["t_irr_k"],
+                               star=model.star, star_in_image=False, t_scale=p["t_scale"], t_table=model.t_table)
+    return np.asarray(img[0])
+
+
+def emission_temperature_table(grid, rho_dust, temperature, kappa_abs: float, freq_ghz: float):
+    """(R_cm, T_em): a temperature field on a spherical grid as the face-on thin-disc emission
+    temperature at one frequency. Along each column (the cells of one radius from pole to pole,
+    path r dtheta; a mirrored grid's lower half is the upper one reflected) I = sum_j B(T_j)
+    e^(-tau_<j) (1 - e^(-tau_j)), and B(T_em)(1 - e^(-tau)) = I (Rybicki & Lightman 1979 Eq. 1.30).
+    rho_dust, temperature: (n_species, n_r, n_theta, n_phi); the dust is summed over species and
+    averaged over phi (T weighted by rho). kappa_abs [cm^2/g of dust] at freq_ghz."""
+    from .blackbody import planck_nu
+
+    rho = np.asarray(rho_dust, float)
+    T = np.asarray(temperature, float)
+    rho = rho[None] if rho.ndim == 3 else rho
+    T = T[None] if T.ndim == 3 else T
+    w = rho.sum(axis=(0, 3))  # (n_r, n_theta)
+    t_col = np.where(w > 0, np.sum(rho * T, axis=(0, 3)) / np.where(w > 0, w, 1.0), 0.0)
+    rho_col = w / rho.shape[3]
+    tw = np.asarray(grid.theta_walls)
+    dth = np.diff(tw)
+    if grid.mirror:  # pole -> midplane, then the reflection midplane -> pole
+        rho_col = np.concatenate([rho_col, rho_col[:, ::-1]], axis=1)
+        t_col = np.concatenate([t_col, t_col[:, ::-1]], axis=1)
+        dth = np.concatenate([dth, dth[::-1]])
+    r = np.asarray(grid.r_centres)
+    dtau = kappa_abs * rho_col * r[:, None] * dth[None, :]
+    nu = freq_ghz * 1e9
+    B = np.asarray(planck_nu(nu, np.maximum(t_col, 1e-3)))
+    tau_before = np.cumsum(dtau, axis=1) - dtau
+    intensity = np.sum(B * np.exp(-tau_before) * -np.expm1(-dtau), axis=1)
+    tau = dtau.sum(axis=1)
+    b_em = intensity / np.maximum(-np.expm1(-tau), 1e-300)
+    h, k, c = const.H_PLANCK, const.K_B, const.C_LIGHT
+    with np.errstate(over="ignore", divide="ignore"):
+        t_em = h * nu / k / np.log1p(2 * h * nu**3 / c**2 / np.maximum(b_em, 1e-300))
+    ok = (tau > 0) & np.isfinite(t_em) & (t_em > 0)
+    if ok.sum() < 2:
+        raise ValueError("temperature: fewer than two radii with dust, no emission temperature table")
+    return r[ok], t_em[ok]
+
+
+def full_model_image(model, p: dict, m, *, key, n_packets: int = 200_000, temperature: str = "mcrt-2d",
+                     accretion_heating=True, n_dust: int = 1, oversample: int = 3, grid_kwargs: Optional[dict] = None,
+                     want_t_table: bool = True) -> FullImage:
+    """sgdisc's full model at physical parameters p (dict, as ``FitProblem.params``) and m, face-on
+    at PA = 0 in the disc frame on the reference grid (the model's pixels / ``oversample``).
+
+    The chain of ``sgdisc.run_model`` at high fidelity: the tapered profile of the fit
+    (``ThinDiscModel.profile``, so that full and thin describe the same disc), the 3D density
+    (:func:`sgdisc.structure.build_disc_model` on :func:`sgdisc.grid.choose_grid`'s arm-resolving
+    grid, ``grid_kwargs`` go there; n_dust well-mixed size bins, a_max and dust/gas from p; one
+    bin is the thin model's size-averaged opacity), Monte Carlo temperatures
+    (:func:`sgdisc.rt.dust_temperature` with ``temperature`` 'mcrt-2d' or 'mcrt-3d', the model's
+    star, T_irr, ``accretion_heating`` (True: the solver's dissipation, as the pipeline; False:
+    the star alone), the diffusion fill-in with tau_all = ``fidelity.MC_TAU_ALL``; PRNG ``key``)
+    and the ray trace at the model's frequency (:func:`sgdisc.rt.render_image`, absorption only,
+    without the star)."""
+    from . import dust as _dust
+    from . import fidelity, rt, structure
+
+    if temperature not in ("mcrt-2d", "mcrt-3d"):
+        raise ValueError(f"temperature must be 'mcrt-2d' or 'mcrt-3d', got {temperature!r}")
+    if not (isinstance(n_packets, (int, np.integer)) and n_packets >= 1000):
+        raise ValueError(f"n_packets must be an integer >= 1000, got {n_packets!r}")
+    if model.star is None and accretion_heating is False:
+        raise ValueError("model.star: the Monte Carlo needs a source (a star, or accretion_heating)")
+    q = _face_on({k: jnp.asarray(v, jnp.float64) for k, v in p.items()})
+    prof = model.profile(q)
+    prof = jax.tree_util.tree_map(lambda a: np.asarray(a) if isinstance(a, jax.Array) else a, prof)
+    sp = model.spiral(m)
+    sp = dataclasses.replace(sp, m=float(np.asarray(sp.m)))
+    dustp = _dust.make_dust_params(n_dust=int(n_dust), a_max=float(q["a_max_mm"]) * 1e3,
+                                   dust_to_gas=float(q["dust_to_gas"]))
+    t0 = time.perf_counter()
+    dm = structure.build_disc_model(prof, spiral=sp, dust=dustp, **(grid_kwargs or {}))
+    kabs, ksca, g, lam = dm.dust_opacities()
+    opac = [dict(lam_um=lam, kabs=kabs[i], ksca=ksca[i], g=g[i]) for i in range(kabs.shape[0])]
+    T = rt.dust_temperature(temperature, dm.grid, rho=dm.rho_dust, opacities=opac, star=model.star,
+                            t_irr=float(q["t_irr_k"]), n_packets=int(n_packets), key=key, profile=prof,
+                            accretion_heating=accretion_heating, rho_gas=dm.rho_gas, config=fidelity.mc_config(),
+                            diffusion=True, tau_all=fidelity.MC_TAU_ALL)
+    t1 = time.perf_counter()
+    ref = _reference_grid(model, oversample)
+    cam = rt.make_camera(dm.grid, ref.npix, pixel_arcsec=ref.pixel_arcsec, distance_pc=model.distance_pc,
+                         incl_deg=0.0, pa_deg=0.0)
+    f = [model.freq_ghz]
+    img = np.asarray(rt.render_image(cam, dm.rho_dust, np.asarray(T.temperature), opac, freq_ghz=f))[0]
+    noise = None
+    if T.parts is not None:
+        parts = np.stack([np.asarray(rt.render_image(cam, dm.rho_dust, tp, opac, freq_ghz=f))[0] for tp in T.parts])
+        P = parts.shape[0]
+        noise = (parts - parts.mean(0)[None]) / math.sqrt(P * (P - 1))
+    t_tab = None
+    if want_t_table:
+        from .rt.thin import dust_kappa_abs
+
+        kap = float(np.asarray(dust_kappa_abs(np.array([model.freq_ghz]), float(q["a_max_mm"]) * 0.1))[0])
+        t_tab = emission_temperature_table(dm.grid, dm.rho_dust, T.temperature, kap, model.freq_ghz)
+    info = {"temperature": temperature, "accretion_heating": accretion_heating, "n_dust": int(n_dust),
+            "flux_jy": float(img.sum())}
+    if T.diffusion is not None:
+        info["diffusion_fraction"] = float(T.diffusion.fraction)
+    return FullImage(img, ref.pixel_arcsec, noise, t_tab, int(n_packets), tuple(dm.grid.shape), t1 - t0,
+                     time.perf_counter() - t1, info)
+
+
+# -------------------------------------------------------------------------------- the loop
+@dataclasses.dataclass(frozen=True)
+class OuterIteration:
+    """One outer iteration: k (0 = the plain thin fit), the best-fit params/errors (physical),
+    chi^2 and chi^2/dof, the change of log Mdot from iteration k - 1 (NaN for k = 0), the full
+    model's packets, flux and MC noise chi^2 (its expected chi^2 in the loss; 0/NaN for k = 0),
+    the correction's flux [Jy] and the wall times of the full model and of the refit [s]."""
+
+    k: int
+    params: dict
+    errors: dict
+    chi2: float
+    chi2_reduced: float
+    dlog_mdot: float
+    n_packets: int
+    full_flux_jy: float
+    correction_flux_jy: float
+    mc_noise_chi2: float
+    full_seconds: float
+    fit_seconds: float
+    info: dict = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MCLoopResult:
+    """The outer loop: ``history`` (tuple of :class:`OuterIteration`, the plain fit first),
+    ``fit`` (the last :class:`sgdisc.fit.FitResult`), ``problem`` (its FitProblem, the correction
+    in its model), ``converged`` (the stopping rule was met), ``correction`` (the variant)."""
+
+    history: tuple
+    fit: object
+    problem: object
+    converged: bool
+    correction: str
+
+    @property
+    def params(self) -> dict:
+        return self.history[-1].params
+
+    @property
+    def errors(self) -> dict:
+        return self.history[-1].errors
+
+    def table(self) -> list:
+        return [dataclasses.asdict(h) for h in self.history]
+
+
+def _record(k, res, prev, n_packets=0, full_flux=float("nan"), corr_flux=0.0, mc_chi2=float("nan"), t_full=0.0,
+            t_fit=0.0, info=None) -> OuterIteration:
+    b = res.best
+    lm = float(b.params["log_mdot"])
+    d = float("nan") if prev is None else lm - float(prev.params["log_mdot"])
+    return OuterIteration(k, dict(b.params), dict(b.errors), float(b.gof["chi2"]), float(b.gof["chi2_reduced"]), d,
+                          int(n_packets), float(full_flux), float(corr_flux), float(mc_chi2), float(t_full),
+                          float(t_fit), dict(info or {}))
+
+
+def _mc_noise_chi2(problem, corr_grid_noise) -> float:
+    """E[chi^2] of the Monte Carlo noise of D in the loss: sum_p |W A d_p|^2 over the part
+    deviations d_p (sampled on the model grid at the best fit), A the loss's linear sky -> data map."""
+    loss = problem.loss
+    tot = 0.0
+    for d in corr_grid_noise:
+        if isinstance(loss, _fit.UVLoss):
+            r = loss.model_vis(jnp.asarray(d)) * loss.inv_sigma
+            tot += float(jnp.sum(r.real**2 + r.imag**2))
+        else:
+            R = jnp.fft.rfft2(loss.model_image(jnp.asarray(d)))
+            tot += float(jnp.sum(loss.weights * (R.real**2 + R.imag**2)))
+    return tot
+
+
+def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction: str = "image",
+                           n_packets: int = 200_000, n_starts: int = 2, full_image: Optional[Callable] = None,
+                           full_kwargs: Optional[dict] = None, oversample: int = 3, fit_kwargs: Optional[dict] = None,
+                           initial=None, make_problem: Optional[Callable] = None, tol_log_mdot: float = 0.0,
+                           refit_free: Optional[tuple] = None, log=None) -> MCLoopResult:
+    """Fit ``problem`` (a :class:`sgdisc.fit.FitProblem`) at arm number m with the Monte Carlo
+    outer loop (module docstring).
+
+    key: PRNG key (explicit): split into the starts of the plain fit and one Monte Carlo key per
+    iteration. n_outer: most corrections; correction: 'image' (D in the disc frame), 't_table'
+    (the MC emission temperature as the thin model's T(R)) or 'both'; n_packets: Monte Carlo
+    packets per iteration; n_starts: starts of the plain fit (the refits start from theta_k);
+    full_image: callable(model, p, m, key=...) -> :class:`FullImage` replacing
+    :func:`full_model_image` (whose extra keyword arguments are ``full_kwargs``; e.g.
+    accretion_heating=False for star-heated data); fit_kwargs: for :func:`sgdisc.fit.fit`;
+    initial: an already computed plain fit (FitResult at this m) to start from; make_problem:
+    callable(model, init) -> FitProblem for the refits (default: ``problem``'s data, free, specs,
+    band_cut and uv_loss with the corrected model; give it for an image noise_power);
+    tol_log_mdot: the stopping rule's floor, |Delta log Mdot| < max(sigma_Laplace, tol_log_mdot)
+    [dex] (the Laplace sigma omits the Monte Carlo noise of D, which moves Mdot too); refit_free:
+    the parameters the refits free (default: problem.free; e.g. ("log_mdot", "r_out_au") holds PA
+    and the offsets at theta_k); log: callable."""
+    if correction not in CORRECTIONS:
+        raise ValueError(f"correction must be one of {CORRECTIONS}, got {correction!r}")
+    if not (isinstance(n_outer, (int, np.integer)) and n_outer >= 1):
+        raise ValueError(f"n_outer must be an integer >= 1, got {n_outer!r}")
+    if "log_mdot" not in problem.free:
+        raise ValueError("problem.free: the outer loop's stopping rule needs log_mdot free")
+    if getattr(problem.model, "sky_correction", None) is not None:
+        raise ValueError("problem.model: already carries a sky_correction; give the uncorrected thin model")
+    log = log or (lambda *a, **k: None)
+    fit_kwargs = dict(fit_kwargs or {})
+    full_kwargs = dict(full_kwargs or {})
+    k_fit, k_mc = jax.random.split(key)
+    base = problem.model
+    data = problem.data
+    free = tuple(refit_free) if refit_free is not None else problem.free
+    if "log_mdot" not in free or any(n not in problem.free for n in free):
+        raise ValueError(f"refit_free: must include log_mdot and be a subset of problem.free {problem.free}")
+    specs = {n: problem.specs[n] for n in problem.specs}
+
+    t0 = time.perf_counter()
+    res = initial if initial is not None else _fit.fit(problem, m_values=(int(m),), n_starts=n_starts, key=k_fit,
+                                                      **fit_kwargs)
+    hist = [_record(0, res, None, t_fit=time.perf_counter() - t0)]
+    prob = problem
+    log(f"  outer 0 (thin): log Mdot {hist[0].params['log_mdot']:.4f} +- {hist[0].errors.get('log_mdot', 0):.4f}, "
+        f"R_out {hist[0].params['r_out_au']:.2f}, chi2/dof {hist[0].chi2_reduced:.4f} ({hist[0].fit_seconds:.0f} s)")
+    converged = False
+    for k in range(1, n_outer + 1):
+        pk = {n: jnp.asarray(v, jnp.float64) for n, v in res.best.params.items()}
+        kk = jax.random.fold_in(k_mc, k)
+        t1 = time.perf_counter()
+        if full_image is None:
+            full = full_model_image(base, pk, m, key=kk, n_packets=n_packets, oversample=oversample,
+                                    want_t_table=correction != "image", **full_kwargs)
+        else:
+            full = full_image(base, pk, m, key=kk)
+        t_full = time.perf_counter() - t1
+        model_k = base
+        if correction in ("t_table", "both"):
+            if full.t_table is None:
+                raise ValueError("full_image: the t_table variants need FullImage.t_table")
+            model_k = dataclasses.replace(base, t_table=tuple(np.asarray(x, float) for x in full.t_table))
+        corr = None
+        if correction in ("image", "both"):
+            if full.image.shape[0] % oversample or abs(full.pixel_arcsec * oversample - base.grid.pixel_arcsec) > \
+                    1e-9 * base.grid.pixel_arcsec:
+                raise ValueError("full_image: the image must be on the reference grid (model pixels / oversample)")
+            t_ref = thin_reference_image(model_k, pk, m, oversample)
+            D = np.asarray(full.image - t_ref, float)
+            l0, m0 = base.centre_offset_arcsec
+            # the resampling term: S_k[thin_ref] - thin(theta_k) on the model grid, so that at theta_k
+            # thin + D = S_k[full] exactly (S_k: the disc-frame sampler at theta_k)
+            fixed = np.asarray(DiscFrameCorrection(t_ref, float(full.pixel_arcsec)).sky(base.grid, pk, base.distance_pc,
+                                                                                        l0, m0)) - thin_sky_no_star(model_k, pk, m)
+            corr = DiscFrameCorrection(D, float(full.pixel_arcsec), fixed)
+            model_k = dataclasses.replace(model_k, sky_correction=corr)
+        init = {**problem.init, **{n: float(res.best.params[n]) for n in problem.free}}
+        # keep the start strictly inside the bounds of the bounded maps
+        for n in free:
+            s = specs[n]
+            if s.transform != "linear":
+                eps = 1e-9 * (s.hi - s.lo)
+                init[n] = min(max(init[n], s.lo + eps), s.hi - eps)
+        if make_problem is not None:
+            prob = make_problem(model_k, init)
+        else:
+            kw = {"band_cut": problem.loss.band_cut} if problem.kind == "image" else {}
+            if problem.kind == "uv" and getattr(problem, "uv_loss", None):
+                kw["uv_loss"] = problem.uv_loss
+            prob = _fit.FitProblem(model_k, data, free=free, init=init, specs=specs, **kw)
+        t2 = time.perf_counter()
+        res = _fit.fit(prob, m_values=(int(m),), n_starts=1, key=jax.random.fold_in(k_fit, k), **fit_kwargs)
+        t_fit = time.perf_counter() - t2
+        mc_chi2 = float("nan")
+        if full.noise is not None and corr is not None:
+            pb = {n: jnp.asarray(v, jnp.float64) for n, v in res.best.params.items()}
+            dn = [DiscFrameCorrection(np.asarray(d, float), corr.pixel_arcsec).sky(base.grid, pb, base.distance_pc,
+                                                                                   *base.centre_offset_arcsec)
+                  for d in full.noise]
+            mc_chi2 = _mc_noise_chi2(prob, dn)
+        h = _record(k, res, hist[-1], full.n_packets, full.info.get("flux_jy", float(np.sum(full.image))),
+                    0.0 if corr is None else corr.flux_jy, mc_chi2, t_full, t_fit,
+                    {**full.info, "grid_shape": list(full.grid_shape), "mc_s": full.mc_seconds,
+                     "image_s": full.image_seconds})
+        sb = getattr(res.best, "best", None)  # the refit's StartResult (optimiser steps and status)
+        refit_ok = bool(getattr(sb, "converged", True))
+        h.info.update(refit_steps=int(getattr(sb, "n_steps", -1)), refit_converged=refit_ok,
+                      refit_message=str(getattr(sb, "message", "")))
+        hist.append(h)
+        log(f"  outer {k} ({correction}): log Mdot {h.params['log_mdot']:.4f} +- {h.errors.get('log_mdot', 0):.4f} "
+            f"(moved {h.dlog_mdot:+.4f}), R_out {h.params['r_out_au']:.2f}, chi2/dof {h.chi2_reduced:.4f}; full model "
+            f"{h.full_flux_jy:.4g} Jy, D {h.correction_flux_jy:+.4g} Jy, MC noise chi2 {mc_chi2:.3g} "
+            f"({full.n_packets} packets, {t_full:.0f} s), refit {t_fit:.0f} s")
+        if not refit_ok:  # a refit that failed is not a fixed point: stop, unconverged
+            log(f"  outer {k}: the refit did not converge ({h.info['refit_message']}); stopping")
+            break
+        if abs(h.dlog_mdot) < max(h.errors.get("log_mdot", 0.0), float(tol_log_mdot)):
+            converged = True
+            break
+    return MCLoopResult(tuple(hist), res, prob, converged, correction)

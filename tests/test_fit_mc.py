@@ -1,0 +1,209 @@
+"""The Monte Carlo outer loop of the fit (sgdisc.fit_mc): the disc-frame correction's sampler, the
+fixed point of an exact model, the defect correction's convergence to the truth of a model the thin
+fit does not contain, the stopping rule's bookkeeping, and bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sgdisc import fit, fit_mc
+from sgdisc.observe.beam import Beam
+from sgdisc.rt import thin
+
+jax.config.update("jax_enable_x64", True)
+
+FREQ, D_PC = 345.0, 140.0
+M = 3  # odd: a quarter turn changes the pattern
+
+
+def _model(npix=15, pix=0.08, n_sub=1, **kw):
+    # odd npix: the grid centre is the phase centre (centre_offset_arcsec = 0)
+    return fit.ThinDiscModel(grid=thin.PixelGrid(npix=npix, pixel_arcsec=pix, n_sub=n_sub), freq_ghz=FREQ,
+                             distance_pc=D_PC, r_in_au=2.0, n_radii=96, **kw)
+
+
+def _params(**kw):
+    p = {n: jnp.asarray(v, jnp.float64) for n, v in fit.DEFAULT_INIT.items()}
+    p.update(log_mdot=jnp.asarray(-7.0), r_out_au=jnp.asarray(50.0))
+    p.update({k: jnp.asarray(v, jnp.float64) for k, v in kw.items()})
+    return p
+
+
+def test_disc_frame_sampler_follows_the_sky_conventions():
+    """A disc-frame feature on the disc's +x axis (the major axis) lies north of the centre at
+    PA = 0 (the reference frame); at PA = 90 deg it must lie east (column index lower: columns grow
+    to the west); an offset dx east / dy north moves it by whole pixels; whole-pixel moves keep the
+    flux. n_sub = 1, odd npix: every sample lands on a reference pixel centre, so this is exact."""
+    n, px = 15, 0.1
+    grid = thin.PixelGrid(npix=n, pixel_arcsec=px, n_sub=1)
+    c = n // 2
+    ref = np.zeros((n, n))
+    ref[c + 3, c] = 1.0  # north of the centre at PA = 0: the disc's +x axis
+    ref[c, c] = 0.5
+    corr = fit_mc.DiscFrameCorrection(ref, px)
+
+    sky = jax.jit(lambda pa, dx, dy: corr.sky(grid, _params(pa_deg=pa, dx_arcsec=dx, dy_arcsec=dy), D_PC))
+
+    def at(pa, dx=0.0, dy=0.0):
+        return np.asarray(sky(pa, dx, dy))
+
+    def where(img):
+        return tuple(int(i) for i in np.unravel_index(np.argmax(img), img.shape))
+
+    np.testing.assert_allclose(at(0.0), ref, atol=1e-12)
+    assert where(at(90.0)) == (c, c - 3)  # east
+    assert where(at(180.0)) == (c - 3, c)  # south
+    assert where(at(0.0, dx=2 * px, dy=-px)) == (c + 3 - 1, c - 2)
+    for img in (at(90.0), at(270.0, dx=px, dy=2 * px)):
+        assert abs(img.sum() - 1.5) < 1e-12
+    # a coarser model grid: flux per model pixel scales with the pixel area (sub-sampled mean)
+    g2 = thin.PixelGrid(npix=5, pixel_arcsec=3 * px, n_sub=3)
+    assert abs(float(np.sum(corr.sky(g2, _params(), D_PC))) - 1.5 * 9 / 9) < 1e-12
+
+
+@pytest.mark.slow
+def test_disc_frame_sampler_is_the_thin_model_itself_under_rotation_and_shift():
+    """The sampled face-on PA = 0 thin image must reproduce the thin model rendered directly at
+    PA = 90 / 270 deg and whole-pixel offsets (to round-off; n_sub = 1, oversample 1)."""
+    mdl = _model(npix=21)
+    ref = fit_mc.thin_reference_image(mdl, _params(), M, oversample=1)
+    corr = fit_mc.DiscFrameCorrection(ref, mdl.grid.pixel_arcsec)
+    px = mdl.grid.pixel_arcsec
+    for pa, dx, dy in ((90.0, 2 * px, -px), (270.0, px, px)):
+        p = _params(pa_deg=pa, dx_arcsec=dx, dy_arcsec=dy)
+        got = np.asarray(corr.sky(mdl.grid, p, D_PC))
+        want = fit_mc.thin_sky_no_star(mdl, p, M)
+        assert np.max(np.abs(got - want)) < 1e-9 * np.max(want), (pa, dx, dy)
+        assert np.max(np.abs(got - ref)) > 1e-3 * ref.max()  # a quarter turn of m = 3 arms is not the same image
+
+
+def test_emission_temperature_of_an_isothermal_column_is_its_temperature():
+    """B(T_em)(1 - e^-tau) = the column's formal solution: an isothermal column gives T_em = T
+    whatever its optical depth (a mirrored grid's two halves included)."""
+    from sgdisc.grid import SphericalGrid
+
+    g = SphericalGrid(np.geomspace(1.0, 50.0, 9) * 1.496e13, np.linspace(1.2, np.pi / 2, 7), np.array([0, 2 * np.pi]),
+                      mirror=True)
+    rho = np.full((1,) + g.shape, 1e-14) * np.geomspace(1e-4, 10, 8)[None, :, None, None]
+    T = np.full_like(rho, 37.0)
+    r, t_em = fit_mc.emission_temperature_table(g, rho, T, kappa_abs=3.0, freq_ghz=345.0)
+    assert r.size == 8
+    np.testing.assert_allclose(t_em, 37.0, rtol=1e-9)
+
+
+def _image_data(model, p, m, rms=1e-5):
+    beam = Beam(0.25, 0.25, 0.0)
+    prob0 = fit.FitProblem(model, fit.ImageData(np.zeros((model.grid.npix,) * 2), model.grid.pixel_arcsec, beam,
+                                                rms, FREQ), free=("log_mdot",))
+    img = np.asarray(prob0.loss.model_image(model.sky(p, m)))
+    return fit.ImageData(img, model.grid.pixel_arcsec, beam, rms, FREQ)
+
+
+def test_stopping_rule_and_bookkeeping(monkeypatch):
+    """Stub fits whose log Mdot moves by 0.3, 0.05, 0.001 dex (1 sigma = 0.01): the loop must stop
+    after the third correction, converged; each refit must start from the previous best fit with
+    the Monte Carlo's emission temperature in its model ('t_table'), one key per iteration; with
+    n_outer = 2 it must stop unconverged."""
+    from types import SimpleNamespace
+
+    mdl = _model(npix=15, star=None)
+    data = fit.ImageData(np.zeros((15, 15)), 0.08, Beam(0.25, 0.25, 0.0), 1e-5, FREQ)
+    prob = fit.FitProblem(mdl, data, free=("log_mdot", "r_out_au"), init={"log_mdot": -7.5, "r_out_au": 40.0})
+    path = iter([-7.0, -7.3, -7.35, -7.351, -7.4])
+    starts, keys = [], []
+
+    def stub_fit(problem, m_values, n_starts, key, **kw):
+        starts.append((problem.init["log_mdot"], problem.model.t_table is not None))
+        lm = next(path)
+        params = {**{k: float(v) for k, v in problem.init.items()}, "log_mdot": lm, "r_out_au": 50.0}
+        return SimpleNamespace(best=SimpleNamespace(params=params, errors={"log_mdot": 0.01, "r_out_au": 0.1},
+                                                    gof={"chi2": 300.0, "chi2_reduced": 1.5}))
+
+    def full(model, p, m, key):
+        keys.append(np.asarray(jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key))
+        r = np.geomspace(1.0, 100.0, 16) * 1.496e13
+        return fit_mc.FullImage(np.zeros((15, 15)), 0.08, None, (r, 30.0 * (r / r[0]) ** -0.5), 1000, (1, 1, 1),
+                                0.0, 0.0)
+
+    monkeypatch.setattr(fit_mc._fit, "fit", stub_fit)
+    res = fit_mc.fit_with_mc_correction(prob, M, key=jax.random.PRNGKey(1), n_outer=4, correction="t_table",
+                                        full_image=full)
+    assert res.converged and [h.k for h in res.history] == [0, 1, 2, 3]
+    np.testing.assert_allclose([h.dlog_mdot for h in res.history[1:]], [-0.3, -0.05, -0.001], atol=1e-12)
+    assert starts[0] == (-7.5, False) and starts[1:] == [(-7.0, True), (-7.3, True), (-7.35, True)]
+    assert len({k.tobytes() for k in keys}) == 3  # a fresh Monte Carlo key per iteration
+    assert res.params["log_mdot"] == -7.351 and res.correction == "t_table"
+    path = iter([-7.0, -7.3, -7.35])
+    res2 = fit_mc.fit_with_mc_correction(prob, M, key=jax.random.PRNGKey(1), n_outer=2, correction="t_table",
+                                         full_image=full)
+    assert not res2.converged and len(res2.history) == 3
+
+
+@pytest.mark.slow
+def test_loop_is_a_fixed_point_of_an_exact_model_and_stops():
+    """full == thin: the correction D is zero (to round-off), the refit is the plain fit, and the
+    stopping rule (|Delta log Mdot| < its 1 sigma) ends the loop after one correction, converged."""
+    mdl = _model(npix=15, star=None)
+    truth = _params()
+    data = _image_data(mdl, truth, M)
+    prob = fit.FitProblem(mdl, data, free=("log_mdot", "r_out_au"), init={"log_mdot": -7.05, "r_out_au": 47.0})
+    seen = []
+
+    def full_is_thin(model, p, m, key):
+        seen.append(key)
+        img = fit_mc.thin_reference_image(model, p, m, oversample=1)
+        return fit_mc.FullImage(img, model.grid.pixel_arcsec, None, None, 0, (1, 1, 1), 0.0, 0.0)
+
+    res = fit_mc.fit_with_mc_correction(prob, M, key=jax.random.PRNGKey(3), n_outer=3, full_image=full_is_thin,
+                                        oversample=1, n_starts=1)
+    assert res.converged and len(res.history) == 2 and len(seen) == 1
+    h0, h1 = res.history
+    assert h0.k == 0 and h1.k == 1 and np.isnan(h0.dlog_mdot)
+    assert abs(h1.dlog_mdot) < 1e-6 and abs(h1.correction_flux_jy) < 1e-12
+    assert abs(h1.params["log_mdot"] - (-7.0)) < 1e-5 and abs(h1.params["r_out_au"] - 50.0) < 1e-3
+    assert res.problem.model.sky_correction is not None
+
+
+@pytest.mark.slow
+def test_defect_correction_converges_to_the_truth_of_a_model_the_thin_fit_lacks():
+    """Noise-free data from a 'full' model the thin fit does not contain (the thin disc 20 % hotter):
+    the plain thin fit is biased in log Mdot; the loop with that model as ``full`` must converge to
+    the true parameters, its fixed point (n_sub = 1, oversample 1, odd npix, PA fixed: the sampler
+    is the identity, so the fixed point is exact)."""
+    mdl = _model(npix=15, star=None)
+    truth = _params()
+    hot = {**truth, "t_scale": jnp.asarray(1.2)}
+    data = _image_data(mdl, hot, M)
+    prob = fit.FitProblem(mdl, data, free=("log_mdot", "r_out_au"), init={"log_mdot": -7.2, "r_out_au": 45.0})
+
+    def full(model, p, m, key):
+        img = fit_mc.thin_reference_image(model, {**p, "t_scale": jnp.asarray(1.2)}, m, oversample=1)
+        return fit_mc.FullImage(img, model.grid.pixel_arcsec, None, None, 0, (1, 1, 1), 0.0, 0.0)
+
+    res = fit_mc.fit_with_mc_correction(prob, M, key=jax.random.PRNGKey(0), n_outer=5, full_image=full, oversample=1,
+                                        n_starts=1, tol_log_mdot=1e-3)
+    assert abs(res.history[0].params["log_mdot"] + 7.0) > 0.02  # the thin fit alone is biased
+    assert res.converged
+    # measured: 1.5e-4 dex and -0.3 % (the stopping rule watches log Mdot alone, to 1e-3 dex)
+    assert abs(res.params["log_mdot"] + 7.0) < 0.003 and abs(res.params["r_out_au"] / 50.0 - 1) < 0.01
+
+
+def test_bad_inputs_name_the_parameter():
+    mdl = _model(star=None)
+    data = fit.ImageData(np.zeros((15, 15)), 0.08, Beam(0.25, 0.25, 0.0), 1e-5, FREQ)
+    prob = fit.FitProblem(mdl, data, free=("log_mdot",))
+    with pytest.raises(ValueError, match="correction"):
+        fit_mc.fit_with_mc_correction(prob, M, key=jax.random.PRNGKey(0), correction="nope")
+    with pytest.raises(ValueError, match="n_outer"):
+        fit_mc.fit_with_mc_correction(prob, M, key=jax.random.PRNGKey(0), n_outer=0)
+    with pytest.raises(ValueError, match="log_mdot"):
+        fit_mc.fit_with_mc_correction(fit.FitProblem(mdl, data, free=("r_out_au",)), M, key=jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="source"):
+        fit_mc.full_model_image(mdl, _params(), M, key=jax.random.PRNGKey(0), accretion_heating=False)
+    with pytest.raises(ValueError, match="temperature"):
+        fit_mc.full_model_image(mdl, _params(), M, key=jax.random.PRNGKey(0), temperature="semi-analytic")
