@@ -92,6 +92,7 @@ def small_study():
     return prob, z_true, draw
 
 
+@pytest.mark.extended  # needs the small study's problem (its compilation), as the coverage test below
 def test_with_data_refuses_another_shape(small_study):
     prob, _, _ = small_study
     with pytest.raises(ValueError, match="data: shape"):
