@@ -469,12 +469,7 @@ def _bracket_and_refine_regime(theta, physics: DiscPhysics, settings: SolverSett
     neg = r < 1.0
     a = jnp.max(jnp.where(neg, nodes, -jnp.inf))
     ra = jnp.max(jnp.where(neg & (nodes == a), r, 0.0))
-    any_neg = a > -jnp.inf
-    b = jnp.min(jnp.where(nodes > a, nodes, jnp.inf))
-    found = any_neg & (b < jnp.inf)
-    code = jnp.where(found, 0, jnp.where(any_neg, 2, 1))
-    a = jnp.where(found, a, lo)
-    b = jnp.where(found, b, hi)
+    a, b, found, code = _top_bracket(a, nodes, lo, hi)
     rb = jnp.min(jnp.where(nodes == b, r, jnp.inf))
     # refine on G = (r - 1)/(r + 1) = tanh(F/2): same root and sign as F, ~F/2 near the root, no log
     g = lambda xx: (lambda rr: (rr - 1.0) / (rr + 1.0))(ratio(xx))  # noqa: E731
@@ -486,6 +481,17 @@ def _bracket_and_refine_regime(theta, physics: DiscPhysics, settings: SolverSett
 
 
 _NEAR_LO = (1e-7, 1e-5, 1e-3, 1e-2, 3e-2)  # F ~ ln(T^4 - T_irr^4) is log-singular at T -> T_irr
+
+
+def _top_bracket(a, nodes, lo, hi):
+    """The top-most sign change from a = the largest node with F < 0 (-inf if none): (a, b, found,
+    code), b the smallest node above a; code 0 root bracketed, 1 F >= 0 everywhere, 2 F < 0 at the
+    top; [lo, hi] where nothing is bracketed."""
+    any_neg = a > -jnp.inf
+    b = jnp.min(jnp.where(nodes > a, nodes, jnp.inf))
+    found = any_neg & (b < jnp.inf)
+    code = jnp.where(found, 0, jnp.where(any_neg, 2, 1))
+    return jnp.where(found, a, lo), jnp.where(found, b, hi), found, code
 
 
 def _illinois(f, a, b, fa, fb, n_steps):
@@ -552,12 +558,7 @@ def _bracket_and_refine_grid(theta, physics: DiscPhysics, settings: SolverSettin
         return jnp.where(better, xj, a), jnp.where(better, fj, fa)
 
     a, fa = jax.lax.fori_loop(0, nodes.shape[0], scan_node, (jnp.asarray(-jnp.inf, lo.dtype), jnp.asarray(-1.0, lo.dtype)))
-    any_neg = a > -jnp.inf
-    b = jnp.min(jnp.where(nodes > a, nodes, jnp.inf))
-    found = any_neg & (b < jnp.inf)
-    code = jnp.where(found, 0, jnp.where(any_neg, 2, 1))
-    a = jnp.where(found, a, lo)
-    b = jnp.where(found, b, hi)
+    a, b, found, code = _top_bracket(a, nodes, lo, hi)
     fa = jnp.where(found, fa, -1.0)
     fb = jnp.where(found, f(b), 1.0)
 

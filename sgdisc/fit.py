@@ -929,7 +929,7 @@ def _make_solver(problem: FitProblem, solver: str, rtol: float, atol: float, max
             return sol.value, problem.chi2(sol.value, m), sol.stats["num_steps"], sol.result
     elif solver == "lm" and problem.gridded:
         # the gridded chi^2 has no residual vector: Levenberg-Marquardt on the normal equations
-        return _IntStatus(jax.jit(_lm_normal(problem, rtol, atol, max_steps)))
+        return jax.jit(_lm_normal(problem, rtol, atol, max_steps))
     elif solver == "lm":
         opt = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
 
@@ -964,16 +964,6 @@ def _make_solver(problem: FitProblem, solver: str, rtol: float, atol: float, max
     else:
         raise ValueError(f"solver must be 'bfgs', 'lm' or 'lbfgs', got {solver!r}")
     return jax.jit(run)
-
-
-class _IntStatus:
-    """A runner whose result is an integer code (0 successful, 1 max steps, 2 stalled)."""
-
-    def __init__(self, f):
-        self.f = f
-
-    def __call__(self, *a):
-        return self.f(*a)
 
 
 LM_STATUS = {0: "successful", 1: "max_steps_reached", 2: "stalled"}
@@ -1163,7 +1153,7 @@ def fit_m(problem: FitProblem, m: int, z_starts: np.ndarray, solver: str = "lm",
         z, c2, ns, res = runner(jnp.asarray(z0, jnp.float64), float(m))
         z = np.asarray(z)
         c2 = float(c2)
-        if solver == "lbfgs" or isinstance(runner, _IntStatus):
+        if solver == "lbfgs" or (solver == "lm" and problem.gridded):  # integer codes (LM_STATUS)
             name = LM_STATUS.get(int(res), "max_steps_reached")
             msg = {"successful": name, "stalled": "stalled: no step lowers chi^2 (a kink) or a non-finite chi^2"}.get(
                 name, f"the maximum number of steps ({max_steps}) was reached")
