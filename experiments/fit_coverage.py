@@ -13,6 +13,9 @@ Gauss-Newton Laplace (the default of sgdisc.fit), the Laplace approximation with
 systematic, and (on the first --n-nuts datasets) NUTS with a flat prior in the physical parameters.
 
     python3 experiments/fit_coverage.py [--n 60] [--n-frac 20] [--n-nuts 2] [--rms 1e-4] [--quick]
+
+NUTS coverage over many datasets (one vmapped compiled sampler): experiments/fit_coverage_nuts.py,
+which imports make_problem from here.
 """
 
 from __future__ import annotations
@@ -289,6 +292,9 @@ def main():
            "rows": rows, "timing": timing,
            "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "jax": jax.__version__}}
     out_json = ROOT / "experiments" / (pathlib.Path(args.out).name + ".json")  # figures/ holds the PNGs only
+    if out_json.exists():  # keep the NUTS study's key (experiments/fit_coverage_nuts.py)
+        old = json.loads(out_json.read_text())
+        doc.update({k: old[k] for k in ("nuts_coverage",) if k in old})
     out_json.write_text(json.dumps(doc, indent=1, default=float))
     print(f"wrote {args.out}.png, {out_json}")
 

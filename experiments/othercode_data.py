@@ -33,7 +33,6 @@ import json
 import os
 import pathlib
 import shutil
-import subprocess
 import sys
 import time
 
@@ -66,7 +65,8 @@ CASES = {
     # Case C's scene with the density of the other preset (hall2016: the published code's cooling,
     # EOS and alpha floor), so that each preset has a case whose truth it is.
     "D": dict(mdot_msun_yr=1e-7, r_out_au=60.0, m=6, heating="star", freq_ghz=345.0, array="alma.cycle4.4.cfg",
-              time_s=1200.0, integration_s=60.0, dpc=140.0, n_photons=1_000_000, n_ray=10_000_000, preset="hall2016"),
+              time_s=1200.0, integration_s=60.0, dpc=140.0, n_photons=4_000_000, n_iter=6, n_ray=10_000_000,
+              preset="hall2016"),
 }
 STAR = dict(mass_msun=1.0, radius_rsun=2.325, teff_k=4350.0)  # sgdisc's default star (Hall et al. 2016)
 N_PIX = 256
@@ -224,6 +224,10 @@ def step_hyperion(case: str) -> None:
     wd = case_dir(case)
     d = dict(np.load(wd / "inputs.npz"))
     c = json.loads(str(d["case"]))
+    # the packet budget is Hyperion's setting, not the density's: take it from CASES as it is now
+    # (case D was remade with 4e6 packets x 6 iterations: the Lucy differences reach their noise
+    # level by iteration 6, and the unreached interior shrinks only with packets per iteration)
+    c.update({k: CASES[case][k] for k in ("n_photons", "n_iter") if k in CASES[case]})
     st = json.loads(str(d["star"]))
     _hyperion_dust(wd / "dust_sca.hdf5", d, True)
     _hyperion_dust(wd / "dust_abs.hdf5", d, False)
@@ -287,7 +291,8 @@ def step_hyperion(case: str) -> None:
     jy_px = np.asarray(img.val)[0, :, :, 0]  # (y, x) Jy per pixel
     np.savez(wd / "hyperion.npz", jy_per_pixel=jy_px, pixel_au=2 * half / N_PIX / AU,
              temperature=np.asarray(temp).transpose(2, 1, 0)[1:], lam_um=lam_obs, t_mc_s=t_mc, t_image_s=t_im,
-             n_map_sources=n_map, n_unreached_filled=n_filled, n_cells_with_dust=int((rho_h > 0).sum()))
+             n_map_sources=n_map, n_unreached_filled=n_filled, n_cells_with_dust=int((rho_h > 0).sum()),
+             n_photons=int(c["n_photons"]), n_iter=int(c.get("n_iter", 10)))
     _write_sky_fits(wd / "sky.fits", jy_px, 2 * half / N_PIX / AU, c["dpc"], c["freq_ghz"])
     print(f"case {case}: Hyperion MC {t_mc:.0f} s ({n_map} map sources; {n_filled} of {int((rho_h > 0).sum())} "
           f"dusty cells unreached, filled from their column), image {t_im:.0f} s; "
@@ -402,6 +407,7 @@ def step_pack(case: str) -> None:
     d = np.load(wd / "inputs.npz")
     h = np.load(wd / "hyperion.npz")
     c = json.loads(str(d["case"]))
+    c.update({k: int(h[k]) for k in ("n_photons", "n_iter") if k in h.files})  # as Hyperion ran
     casa = json.loads((wd / "casa.json").read_text())
     for f in ("vis.uvfits", "tclean.fits", "sky.fits"):
         shutil.copy(wd / f, dst / f)
@@ -425,7 +431,7 @@ def step_pack(case: str) -> None:
                            mass_msun=float(d["mass_dust_g"]) / MSUN),
                  grid=dict(n_r=int(d["r_walls"].size - 1), n_theta=int(n_t), n_phi=int(d["phi_walls"].size - 1)),
                  l_acc_lsun=float(d["l_acc"]) / LSUN,
-                 hyperion=dict(version="0.9.11", n_photons_per_iteration=c["n_photons"], n_raytracing_dust=c["n_ray"],
+                 hyperion=dict(version="0.9.11", n_photons_per_iteration=int(c["n_photons"]), n_raytracing_dust=c["n_ray"],
                                mrw=True, pda=False, max_iterations=int(c.get("n_iter", 10)), convergence="99th percentile, 2x abs, 1.02 rel",
                                scattering_for_temperatures="isotropic, ksca (1 - g)",
                                image="monochromatic ray tracing, absorption-only dust, 256 px",

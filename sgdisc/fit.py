@@ -35,7 +35,7 @@ import dataclasses
 import math
 import os
 import time
-from typing import Optional
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -327,6 +327,13 @@ def edge_taper(profile, r_out_cm, width_cm, r_in_cm=None, width_in_cm=None):
     return dataclasses.replace(profile, sigma=profile.sigma * t)
 
 
+# uv fits: the model pixel is lambda/(UV_PIXEL_K B_max) (ThinDiscModel.for_data). A coarser pixel
+# (2.2: 0.55 x the sub-samples) moves a C40-8 optimum by ~5 Laplace sigma and doubles case C's
+# flux error against a fine grid (docs/fit.md "Fits in minutes"): the thin model's inner edge is
+# tapered over one sub-pixel, so the sub-sample spacing is part of the model
+UV_PIXEL_K = 3.0
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class ThinDiscModel:
     """Static setup of the forward model (everything that is not fitted).
@@ -363,7 +370,10 @@ class ThinDiscModel:
     @classmethod
     def for_data(cls, data, *, r_out_max_au: float = 200.0, n_sub: int = 3, npix: Optional[int] = None, **kw):
         """Model grid for the data: the observed image's own grid (image data), or, for
-        visibilities, pixels of lambda/(3 B_max) on a field 2.3 r_out_max wide (even size)."""
+        visibilities, pixels of lambda/(UV_PIXEL_K B_max) on a field 2.3 r_out_max + 0.4" wide
+        (even size). UVLoss needs only q_max p < 1/2, but the sub-sample spacing p / n_sub is
+        part of the model (the inner edge's taper width, the sampling of the hot inner disc):
+        docs/fit.md, "Fits in minutes", measures what a coarser or finer grid changes."""
         from .observe.beam import fft_size
         from .rt import thin
 
@@ -371,7 +381,7 @@ class ThinDiscModel:
             return cls(grid=thin.PixelGrid(npix=data.npix, pixel_arcsec=data.pixel_arcsec, n_sub=n_sub),
                        freq_ghz=data.freq_ghz, **kw)
         d_pc = kw.get("distance_pc", 140.0)
-        pix = float(np.degrees(1.0 / (3.0 * data.qmax)) * 3600.0)
+        pix = float(np.degrees(1.0 / (UV_PIXEL_K * data.qmax)) * 3600.0)
         if npix is None:
             field = 2.3 * r_out_max_au / d_pc + 0.4
             npix = fft_size(int(math.ceil(field / pix)))
@@ -446,6 +456,7 @@ class ImageLoss:
             raise ValueError(f"band_cut must lie in (0, 1), got {band_cut}")
         n = data.npix
         self.band_cut = float(band_cut)
+        self.noise_power = noise_power  # as given (None: thermal); a refit with another model reuses it
         self.data = jnp.asarray(data.image)
         b2 = _beam_ft_full((n, n), data.beam, data.pixel_arcsec) ** 2
         if noise_power is None:
@@ -967,12 +978,19 @@ def _make_solver(problem: FitProblem, solver: str, rtol: float, atol: float, max
 
 
 LM_STATUS = {0: "successful", 1: "max_steps_reached", 2: "stalled"}
+# _lm_normal keeps the Gauss-Newton H of the last Jacobian (and takes the exact gradient by reverse
+# mode) after an accepted step whose gain ratio rho reached this: there the quadratic model of the
+# old H predicted the decrease to within 1 - rho, and a new Jacobian (5 forward tangents of the
+# image, ~3 x the gradient's cost) would change little. None: a new Jacobian at every accepted step.
+LM_REUSE_RHO = 0.9
 
 
-def _lm_normal(problem: FitProblem, rtol: float, atol: float, max_steps: int):
+def _lm_normal(problem: FitProblem, rtol: float, atol: float, max_steps: int, reuse_rho: Optional[float] = LM_REUSE_RHO,
+               with_jacobians: bool = False):
     """Levenberg-Marquardt on the Gauss-Newton normal equations, for a loss given as (chi^2, g, H)
-    rather than residuals (the gridded uv chi^2). It follows ``optimistix.LevenbergMarquardt`` step
-    for step (so that both land in the same basin of a multimodal chi^2), on f = chi^2 / (2 n_data):
+    rather than residuals (the gridded uv chi^2). It follows ``optimistix.LevenbergMarquardt``'s
+    damping and trust region (so that both land in the same basin of a multimodal chi^2), on
+    f = chi^2 / (2 n_data):
 
         (s H + (1/t) 1) delta = -s g,   s = 1/n_data,  g = J^T (G I - D),  H = J^T G J,
 
@@ -982,9 +1000,16 @@ def _lm_normal(problem: FitProblem, rtol: float, atol: float, max_steps: int):
     |df| < atol + rtol f (optimistix's Cauchy test, on f instead of each residual), or when the
     Gauss-Newton decrement g^T H^-1 g (the chi^2 decrease a full step would give) is below
     n_data (atol + rtol f); 'stalled' when t falls below 1e-12 (a kink: no step lowers chi^2).
-    The Jacobian is computed only at accepted points (optimistix recomputes it at every trial)."""
+    The Jacobian is computed only at accepted points (optimistix recomputes it at every trial), and
+    with ``reuse_rho`` only where the last accepted step had rho < reuse_rho; else g is the exact
+    gradient, by reverse mode, and H the last Jacobian's with the BFGS update from the step s and
+    y = g(z + s) - g(z), H += y y^T / y.s - H s s^T H / s^T H s (Nocedal & Wright 2006, eq. 6.19;
+    skipped unless y.s > 0). A rejected step with such an H gets a new Jacobian at the current
+    point. g is always exact, so the optimum is the same; the path differs by the H it uses.
+    ``with_jacobians``: also return the number of Jacobians computed."""
     n = float(problem.n_data)
     sc = 1.0 / n
+    reuse = reuse_rho is not None
 
     def decrement(g, H):
         d = jnp.maximum(jnp.diag(H), 1e-300)
@@ -996,10 +1021,10 @@ def _lm_normal(problem: FitProblem, rtol: float, atol: float, max_steps: int):
         c0, g0, H0 = problem.gauss_newton(z0, m)
 
         def cond(st):
-            return st[-1] < 0
+            return st[6] < 0
 
         def body(st):
-            z, c, g, H, t, k, status = st
+            z, c, g, H, t, k, status, stale, n_jac = st
             delta = jnp.linalg.solve(sc * H + jnp.eye(g.size) / t, -sc * g)
             zt = z + delta
             ct = problem.chi2(zt, m)
@@ -1007,7 +1032,31 @@ def _lm_normal(problem: FitProblem, rtol: float, atol: float, max_steps: int):
             df = 0.5 * sc * (c - ct)  # actual decrease of f
             ok = jnp.isfinite(ct) & (df >= 0.01 * pred)
             good = ok & (df > 0.99 * pred)
-            c2, g2, H2 = jax.lax.cond(ok, lambda q: problem.gauss_newton(q, m), lambda q: (c, g, H), zt)
+            if reuse:
+                keep_h = ok & (df >= reuse_rho * pred)  # accepted, and the old H predicted it well
+                refresh_here = ~ok & stale  # rejected with an old H: a new Jacobian at z
+                # 0: nothing new (rejected, H current); 1: a new Jacobian at q (zt if accepted, else
+                # z); 2: the gradient at zt, H kept (one traced Jacobian program for both points)
+                branch = jnp.where(ok, jnp.where(keep_h, 2, 1), jnp.where(refresh_here, 1, 0))
+                q = jnp.where(ok, zt, z)
+
+                def grad_only(q):
+                    cq, gq = jax.value_and_grad(problem.chi2)(q, m)
+                    gq = 0.5 * gq
+                    # BFGS update of H with the step and the change of the exact gradient (kept
+                    # positive definite: skipped unless y.s > 0), so that H follows the curvature
+                    y, Hs = gq - g, H @ delta
+                    ys, sHs = jnp.dot(y, delta), jnp.dot(delta, Hs)
+                    upd = (ys > 1e-12 * jnp.sqrt(jnp.dot(y, y) * jnp.dot(delta, delta))) & (sHs > 0)
+                    Hq = H - jnp.outer(Hs, Hs) / jnp.where(upd, sHs, 1.0) + jnp.outer(y, y) / jnp.where(upd, ys, 1.0)
+                    return cq, gq, jnp.where(upd, 0.5 * (Hq + Hq.T), H)
+
+                c2, g2, H2 = jax.lax.switch(branch, [lambda q: (c, g, H), lambda q: problem.gauss_newton(q, m), grad_only], q)
+                stale2 = jnp.where(ok, keep_h, stale & ~refresh_here)
+                n_jac2 = n_jac + (branch == 1)
+            else:
+                c2, g2, H2 = jax.lax.cond(ok, lambda q: problem.gauss_newton(q, m), lambda q: (c, g, H), zt)
+                stale2, n_jac2 = stale, n_jac + ok
             finite = jnp.all(jnp.isfinite(g2)) & jnp.all(jnp.isfinite(H2)) & jnp.isfinite(c2)
             t2 = t * jnp.where(ok, jnp.where(good, 3.5, 1.0), 0.25)
             f2 = 0.5 * sc * c2
@@ -1016,12 +1065,12 @@ def _lm_normal(problem: FitProblem, rtol: float, atol: float, max_steps: int):
             done = cauchy | (decrement(g2, H2) <= n * atol + rtol * c2)
             k2 = k + 1
             status2 = jnp.where(~finite, 2, jnp.where(done, 0, jnp.where(t2 < 1e-12, 2, jnp.where(k2 >= max_steps, 1, -1))))
-            return jnp.where(ok, zt, z), c2, g2, H2, t2, k2, status2
+            return jnp.where(ok, zt, z), c2, g2, H2, t2, k2, status2, stale2, n_jac2
 
         s0 = jnp.where(~jnp.isfinite(c0), 2, -1)
-        st = (z0, c0, g0, H0, jnp.asarray(1.0), 0, s0)
-        z, c, g, H, t, k, status = jax.lax.while_loop(cond, body, st)
-        return z, c, k, status
+        st = (z0, c0, g0, H0, jnp.asarray(1.0), 0, s0, jnp.asarray(False), 1)
+        z, c, g, H, t, k, status, stale, n_jac = jax.lax.while_loop(cond, body, st)
+        return (z, c, k, status, n_jac) if with_jacobians else (z, c, k, status)
 
     return run
 
@@ -1032,13 +1081,14 @@ def _phys(problem, z) -> dict:
 
 
 # ----------------------------------------------------------------------------- Laplace
-def laplace(problem: FitProblem, z, m, hessian: str = "gauss-newton") -> dict:
+def laplace(problem: FitProblem, z, m, hessian: str = "gauss-newton", gn_hessian: Optional[Callable] = None) -> dict:
     """Laplace approximation at the optimum z: H = Hessian of chi^2/2 in z ("exact": Hessian-vector
     products, jvp of grad;
     "gauss-newton": J^T J of the whitened residuals, the Fisher matrix); cov_z = H^-1;
     physical covariance J cov_z J^T with J = diag(dx/dz); 1-sigma errors; the interval
     [x(z - sigma_z), x(z + sigma_z)] (the map is nonlinear near the bounds); the correlation matrix.
-    Falls back to Gauss-Newton if the exact Hessian is not positive definite."""
+    Falls back to Gauss-Newton if the exact Hessian is not positive definite. ``gn_hessian``: an
+    already compiled z -> Gauss-Newton H (the outer loop's refits share one program)."""
     z = jnp.asarray(z, jnp.float64)
     used = hessian
     if hessian == "exact":
@@ -1060,7 +1110,10 @@ def laplace(problem: FitProblem, z, m, hessian: str = "gauss-newton") -> dict:
         H = 0.5 * (H + H.T)
         ok = bool(np.all(np.linalg.eigvalsh(H) > 0))
         why = "" if ok else "not positive definite"
-    if not ok:
+    if not ok and gn_hessian is not None:
+        H = np.asarray(gn_hessian(z))
+        used = "gauss-newton" if hessian == "gauss-newton" else f"gauss-newton (exact Hessian {why})"
+    elif not ok:
         if problem.gridded:  # J^T G J of the gridded chi^2 (= J_r^T J_r of the direct residuals)
             H = np.asarray(jax.jit(lambda t: problem.gauss_newton(t, m)[2])(z))
         else:
@@ -1143,9 +1196,11 @@ def _disc_summary(problem, z) -> dict:
 
 
 def fit_m(problem: FitProblem, m: int, z_starts: np.ndarray, solver: str = "lm", rtol: float = 1e-7,
-          atol: float = 1e-7, max_steps: int = 200, hessian: str = "gauss-newton", runner=None, log=None) -> MFit:
+          atol: float = 1e-7, max_steps: int = 200, hessian: str = "gauss-newton", runner=None, log=None,
+          gn_hessian: Optional[Callable] = None) -> MFit:
     """Fit at a fixed arm number m from each start; the best (lowest chi^2) start gets the Laplace
-    approximation."""
+    approximation. ``runner`` (z0, m) -> (z, chi2, n_steps, status) and ``gn_hessian`` z -> H:
+    already compiled programs to use instead of compiling this problem's own."""
     runner = runner or _make_solver(problem, solver, rtol, atol, max_steps)
     starts = []
     for k, z0 in enumerate(z_starts):
@@ -1169,7 +1224,7 @@ def fit_m(problem: FitProblem, m: int, z_starts: np.ndarray, solver: str = "lm",
     if not finite:
         raise ValueError(f"m={m}: every start ended with a non-finite chi^2")
     best = min(finite, key=lambda s: s.chi2)
-    lap = laplace(problem, best.z, float(m), hessian)
+    lap = laplace(problem, best.z, float(m), hessian, gn_hessian)
     gof = goodness_of_fit(best.chi2, problem.n_data, problem.n_free)
     return MFit(m=int(m), starts=starts, best=best, params=best.x, errors=lap["errors"], laplace=lap, gof=gof,
                 disc=_disc_summary(problem, best.z))

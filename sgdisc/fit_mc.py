@@ -52,6 +52,7 @@ against the number of data (the MC noise then does not move the fit).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -68,6 +69,33 @@ __all__ = ["DiscFrameCorrection", "FullImage", "OuterIteration", "MCLoopResult",
            "thin_reference_image", "thin_sky_no_star", "emission_temperature_table", "fit_with_mc_correction", "CORRECTIONS"]
 
 CORRECTIONS = ("image", "t_table", "both")
+
+
+# ------------------------------------------------------------------------ the model discrepancy
+DISCREPANCY_FILE = "data/fit/model_discrepancy.json"
+
+
+def model_discrepancy(preset: str, correction: str = "image") -> Optional[dict]:
+    """The loop's model discrepancy, calibrated on data sgdisc did not make (Hyperion temperatures
+    and images, CASA visibilities: tests/data/othercode) by ``experiments/othercode_calibrate.py``:
+    the 1-sigma error of the loop's fixed point that its statistical, Monte Carlo and loop terms
+    leave out (sigma_model^2 = mean over the calibration fits of r_i^2 - s_i^2, r_i = fit - truth,
+    s_i the other terms; floor 0), for log_mdot [dex] and r_out_au [fraction of R_out]. Returns
+    the file's record for this correction ({"sigma": {...}, "datasets": [...], ...}), or None
+    where it was not calibrated. ``preset`` is recorded with it: the calibration pools the fits
+    of each preset to its own data (the preset as such is a separate systematic: refit with the
+    other one)."""
+    import json
+    from importlib import resources
+
+    try:
+        doc = json.loads(resources.files("sgdisc").joinpath(DISCREPANCY_FILE).read_text())
+    except FileNotFoundError:
+        return None
+    rec = doc.get("corrections", {}).get(correction)
+    if rec is None:
+        return None
+    return {**rec, "preset": preset, "source": doc.get("source", ""), "made_by": doc.get("made_by", "")}
 
 
 # ------------------------------------------------------------------------------ the correction
@@ -304,13 +332,17 @@ class OuterIteration:
 class MCLoopResult:
     """The outer loop: ``history`` (tuple of :class:`OuterIteration`, the plain fit first),
     ``fit`` (the last :class:`sgdisc.fit.FitResult`), ``problem`` (its FitProblem, the correction
-    in its model), ``converged`` (the stopping rule was met), ``correction`` (the variant)."""
+    in its model), ``converged`` (the stopping rule was met), ``correction`` (the variant),
+    ``mc_cov`` (the physical covariance of the free parameters from the Monte Carlo noise of the
+    last D, :func:`_mc_parameter_covariance`; None without part runs), ``stop_reason``."""
 
     history: tuple
     fit: object
     problem: object
     converged: bool
     correction: str
+    mc_cov: Optional[np.ndarray] = None
+    stop_reason: str = ""
 
     @property
     def params(self) -> dict:
@@ -322,6 +354,34 @@ class MCLoopResult:
 
     def table(self) -> list:
         return [dataclasses.asdict(h) for h in self.history]
+
+    def error_budget(self, discrepancy: Optional[dict] = None) -> dict:
+        """1-sigma error per free parameter, by source, added in quadrature:
+
+        - ``statistical``: the last refit's Laplace error (thermal noise of the data);
+        - ``monte_carlo``: the Monte Carlo noise of the last correction D propagated to the
+          parameters (``mc_cov``);
+        - ``loop``: |x_k - x_(k-1)|, the last outer step (what the loop may still move);
+        - ``model``: the model discrepancy, ``discrepancy[name]`` (log_mdot in dex; r_out_au as a
+          fraction of R_out), calibrated on data sgdisc did not make
+          (:func:`model_discrepancy`); 0 where none is given.
+
+        Returns {name: {"statistical", "monte_carlo", "loop", "model", "total"}}."""
+        disc = dict(discrepancy or {})
+        last = self.history[-1]
+        prev = self.history[-2] if len(self.history) > 1 else None
+        free = tuple(self.problem.free)
+        mc = np.sqrt(np.clip(np.diag(self.mc_cov), 0.0, None)) if self.mc_cov is not None else np.zeros(len(free))
+        out = {}
+        for j, n in enumerate(free):
+            st = float(last.errors.get(n, 0.0))
+            lp = abs(float(last.params[n]) - float(prev.params[n])) if prev is not None else 0.0
+            md = float(disc.get(n, 0.0))
+            if n == "r_out_au":
+                md *= float(last.params[n])
+            tot = math.sqrt(st**2 + float(mc[j]) ** 2 + lp**2 + md**2)
+            out[n] = {"statistical": st, "monte_carlo": float(mc[j]), "loop": lp, "model": md, "total": tot}
+        return out
 
 
 def _record(k, res, prev, n_packets=0, full_flux=float("nan"), corr_flux=0.0, mc_chi2=float("nan"), t_full=0.0,
@@ -349,6 +409,100 @@ def _mc_noise_chi2(problem, corr_grid_noise) -> float:
     return tot
 
 
+T_TABLE_POINTS = 160  # the Monte Carlo T(R) table, resampled to a fixed shape for the shared refit program
+
+
+def fixed_shape_t_table(t_table, n: int = T_TABLE_POINTS) -> tuple:
+    """(R_cm, T_K) resampled log-log onto n radii geometrically spaced over its own span (the thin
+    model interpolates it log-log with the end values held): a table of one shape for every outer
+    iteration, so that the refits' compiled program takes it as an argument."""
+    r, T = (np.asarray(x, float) for x in t_table)
+    rr = np.geomspace(r[0], r[-1], int(n))
+    return rr, np.exp(np.interp(np.log(rr), np.log(r), np.log(T)))
+
+
+class _RefitProgram:
+    """The outer loop's refits as one compiled program. The correction's arrays (D, the resampling
+    term, the Monte Carlo T table) are arguments of the jitted optimiser and Gauss-Newton functions,
+    not constants baked into them: every outer iteration after the first reuses the program, and JAX's
+    persistent compilation cache serves a rerun of the same fit. ``template``: a FitProblem whose
+    model holds arrays of the right shapes (the first iteration's)."""
+
+    def __init__(self, template, solver: str, rtol: float, atol: float, max_steps: int):
+        self.template = template
+
+        def problem_of(arrs):
+            model = template.model
+            if "D" in arrs:
+                model = dataclasses.replace(model, sky_correction=DiscFrameCorrection(
+                    arrs["D"], model.sky_correction.pixel_arcsec, arrs["fixed"]))
+            if "t_r" in arrs:
+                model = dataclasses.replace(model, t_table=(arrs["t_r"], arrs["t_T"]))
+            q = copy.copy(template)
+            q.model = model
+            return q
+
+        def sky_cotangents(z, m, arrs, extras):  # d/dsky chi^2/2 with each extra sky added, minus without
+            q = problem_of(arrs)
+            sky = q.sky(z, m)
+            gs = jax.grad(lambda s: 0.5 * q.loss.chi2(s))
+            g0 = gs(sky)
+            return jax.vmap(lambda e: gs(sky + e) - g0)(extras)
+
+        def sky_jacobian(z, m, arrs):  # forward mode, as the Gauss-Newton Hessian (reverse mode through
+            q = problem_of(arrs)       # the disc solver's implicit derivatives gave NaN here)
+            return jax.jacfwd(lambda t: q.sky(t, m))(z)
+
+        self.run = jax.jit(lambda z0, m, arrs: _fit._make_solver(problem_of(arrs), solver, rtol, atol, max_steps)(z0, m))
+        self.gauss_newton = jax.jit(lambda z, m, arrs: problem_of(arrs).gauss_newton(z, m))
+        self.sky_cotangents = jax.jit(sky_cotangents)
+        self.sky_jacobian = jax.jit(sky_jacobian)
+
+    def grads_with(self, z, m, arrs, extras) -> np.ndarray:
+        """(P, n_free): the change of d/dz chi^2/2 that adding each extra sky (model grid) makes,
+        J_sky^T (dchi^2/2 dsky at sky + e_p minus at sky)."""
+        W = np.asarray(self.sky_cotangents(z, m, arrs, extras))
+        J = np.asarray(self.sky_jacobian(z, m, arrs))  # (n, n, n_free)
+        return np.einsum("ijk,pij->pk", J, W)
+
+
+def _refit(prog, m: int, z0, arrs, solver, rtol, atol, max_steps):
+    """One refit from z0 with the shared program: (FitResult, chi^2 at z0, the Gauss-Newton
+    decrement g^T H^-1 g at z0: the decrease of chi^2 a full Gauss-Newton step from z0 predicts)."""
+    prob = prog.template
+    c_start, g, H = (np.asarray(x) for x in prog.gauss_newton(jnp.asarray(z0), float(m), arrs))
+    dec_start = float(g @ np.linalg.lstsq(H, g, rcond=None)[0])
+    t0 = time.perf_counter()
+    mf = _fit.fit_m(prob, int(m), np.asarray(z0)[None], solver, rtol, atol, max_steps, "gauss-newton",
+                    runner=lambda z, mm: prog.run(z, mm, arrs),
+                    gn_hessian=lambda z: prog.gauss_newton(jnp.asarray(z), float(m), arrs)[2])
+    res = _fit.FitResult(fits=[mf], best=mf, free=prob.free, kind=prob.kind,
+                         timings={"total": round(time.perf_counter() - t0, 3), "per_m": [mf.best.wall_s]})
+    return res, float(c_start), dec_start
+
+
+def _mc_parameter_covariance(prog, arrs, z, m, noise_sky) -> np.ndarray:
+    """Physical covariance of the free parameters from the Monte Carlo noise of D. Each part
+    deviation n_p (on the model grid, at the best fit; sum_p n_p n_p^T estimates the covariance
+    of D's noise) moves the optimum by dz_p = -H^-1 g_p, g_p the change of the gradient of chi^2/2
+    that adding n_p makes (exact for the quadratic losses), H the Gauss-Newton Hessian; so
+    cov_z = sum_p dz_p dz_p^T and cov_x = diag(dx/dz) cov_z diag(dx/dz)."""
+    dx = _linear_shifts(prog, arrs, z, m, noise_sky)
+    return dx.T @ dx
+
+
+def _linear_shifts(prog, arrs, z, m, extra_sky) -> np.ndarray:
+    """(P, n_free) physical shifts of the optimum z that adding each extra sky (model grid) to the
+    model makes, to first order: dx_p = diag(dx/dz) (-H^-1 g_p)."""
+    prob = prog.template
+    z = jnp.asarray(z, jnp.float64)
+    _, _, H = prog.gauss_newton(z, float(m), arrs)
+    G = np.asarray(prog.grads_with(z, float(m), arrs, jnp.asarray(np.stack(extra_sky))))
+    dz = -np.linalg.solve(np.asarray(H), G.T).T
+    jac = np.array([float(prob.specs[n].dx_dz(z[k])) for k, n in enumerate(prob.free)])
+    return dz * jac[None, :]
+
+
 def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction: str = "image",
                            n_packets: int = 200_000, n_starts: int = 2, full_image: Optional[Callable] = None,
                            full_kwargs: Optional[dict] = None, oversample: int = 3, fit_kwargs: Optional[dict] = None,
@@ -363,14 +517,20 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
     packets per iteration; n_starts: starts of the plain fit (the refits start from theta_k);
     full_image: callable(model, p, m, key=...) -> :class:`FullImage` replacing
     :func:`full_model_image` (whose extra keyword arguments are ``full_kwargs``; e.g.
-    accretion_heating=False for star-heated data); fit_kwargs: for :func:`sgdisc.fit.fit`;
+    accretion_heating=False for star-heated data); fit_kwargs: for :func:`sgdisc.fit.fit`
+    (solver, rtol, atol, max_steps, hessian; the refits use Gauss-Newton Laplace errors);
     initial: an already computed plain fit (FitResult at this m) to start from; make_problem:
     callable(model, init) -> FitProblem for the refits (default: ``problem``'s data, free, specs,
     band_cut and uv_loss with the corrected model; give it for an image noise_power);
     tol_log_mdot: the stopping rule's floor, |Delta log Mdot| < max(sigma_Laplace, tol_log_mdot)
     [dex] (the Laplace sigma omits the Monte Carlo noise of D, which moves Mdot too); refit_free:
     the parameters the refits free (default: problem.free; e.g. ("log_mdot", "r_out_au") holds PA
-    and the offsets at theta_k); log: callable."""
+    and the offsets at theta_k); log: callable.
+
+    The refits share one compiled program (:class:`_RefitProgram`). A refit is accepted as a step
+    of the loop only if its optimiser converged, it did not end above the chi^2 of its start, and,
+    where it did not move, no Gauss-Newton step from its start would have lowered chi^2 by more
+    than 1 (a stalled optimiser is not a fixed point); otherwise the loop stops unconverged."""
     if correction not in CORRECTIONS:
         raise ValueError(f"correction must be one of {CORRECTIONS}, got {correction!r}")
     if not (isinstance(n_outer, (int, np.integer)) and n_outer >= 1):
@@ -389,6 +549,9 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
     if "log_mdot" not in free or any(n not in problem.free for n in free):
         raise ValueError(f"refit_free: must include log_mdot and be a subset of problem.free {problem.free}")
     specs = {n: problem.specs[n] for n in problem.specs}
+    solver = fit_kwargs.get("solver", "lm")
+    rtol, atol = float(fit_kwargs.get("rtol", 1e-7)), float(fit_kwargs.get("atol", 1e-7))
+    max_steps = int(fit_kwargs.get("max_steps", 200))
 
     t0 = time.perf_counter()
     res = initial if initial is not None else _fit.fit(problem, m_values=(int(m),), n_starts=n_starts, key=k_fit,
@@ -397,7 +560,8 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
     prob = problem
     log(f"  outer 0 (thin): log Mdot {hist[0].params['log_mdot']:.4f} +- {hist[0].errors.get('log_mdot', 0):.4f}, "
         f"R_out {hist[0].params['r_out_au']:.2f}, chi2/dof {hist[0].chi2_reduced:.4f} ({hist[0].fit_seconds:.0f} s)")
-    converged = False
+    converged, stop = False, f"n_outer = {n_outer} corrections made"
+    prog, arrs, full, corr = None, None, None, None
     for k in range(1, n_outer + 1):
         pk = {n: jnp.asarray(v, jnp.float64) for n, v in res.best.params.items()}
         kk = jax.random.fold_in(k_mc, k)
@@ -409,10 +573,13 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
             full = full_image(base, pk, m, key=kk)
         t_full = time.perf_counter() - t1
         model_k = base
+        arrs = {}
         if correction in ("t_table", "both"):
             if full.t_table is None:
                 raise ValueError("full_image: the t_table variants need FullImage.t_table")
-            model_k = dataclasses.replace(base, t_table=tuple(np.asarray(x, float) for x in full.t_table))
+            tt = fixed_shape_t_table(full.t_table)
+            model_k = dataclasses.replace(base, t_table=tt)
+            arrs["t_r"], arrs["t_T"] = (jnp.asarray(x) for x in tt)
         corr = None
         if correction in ("image", "both"):
             if full.image.shape[0] % oversample or abs(full.pixel_arcsec * oversample - base.grid.pixel_arcsec) > \
@@ -427,6 +594,7 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
                                                                                         l0, m0)) - thin_sky_no_star(model_k, pk, m)
             corr = DiscFrameCorrection(D, float(full.pixel_arcsec), fixed)
             model_k = dataclasses.replace(model_k, sky_correction=corr)
+            arrs["D"], arrs["fixed"] = jnp.asarray(D), jnp.asarray(fixed)
         init = {**problem.init, **{n: float(res.best.params[n]) for n in problem.free}}
         # keep the start strictly inside the bounds of the bounded maps
         for n in free:
@@ -434,15 +602,18 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
             if s.transform != "linear":
                 eps = 1e-9 * (s.hi - s.lo)
                 init[n] = min(max(init[n], s.lo + eps), s.hi - eps)
-        if make_problem is not None:
-            prob = make_problem(model_k, init)
-        else:
-            kw = {"band_cut": problem.loss.band_cut} if problem.kind == "image" else {}
-            if problem.kind == "uv" and getattr(problem, "uv_loss", None):
-                kw["uv_loss"] = problem.uv_loss
-            prob = _fit.FitProblem(model_k, data, free=free, init=init, specs=specs, **kw)
+        if prog is None:  # the template of the shared program (its init holds the parameters not refitted)
+            if make_problem is not None:
+                prob = make_problem(model_k, init)
+            else:
+                kw = {"band_cut": problem.loss.band_cut} if problem.kind == "image" else {}
+                if problem.kind == "uv" and getattr(problem, "uv_loss", None):
+                    kw["uv_loss"] = problem.uv_loss
+                prob = _fit.FitProblem(model_k, data, free=free, init=init, specs=specs, **kw)
+            prog = _RefitProgram(prob, solver, rtol, atol, max_steps)
+        z0 = np.array([prob.specs[n].to_z(init[n]) for n in prob.free])
         t2 = time.perf_counter()
-        res = _fit.fit(prob, m_values=(int(m),), n_starts=1, key=jax.random.fold_in(k_fit, k), **fit_kwargs)
+        res, c_start, dec_start = _refit(prog, int(m), z0, arrs, solver, rtol, atol, max_steps)
         t_fit = time.perf_counter() - t2
         mc_chi2 = float("nan")
         if full.noise is not None and corr is not None:
@@ -455,19 +626,35 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
                     0.0 if corr is None else corr.flux_jy, mc_chi2, t_full, t_fit,
                     {**full.info, "grid_shape": list(full.grid_shape), "mc_s": full.mc_seconds,
                      "image_s": full.image_seconds})
-        sb = getattr(res.best, "best", None)  # the refit's StartResult (optimiser steps and status)
-        refit_ok = bool(getattr(sb, "converged", True))
-        h.info.update(refit_steps=int(getattr(sb, "n_steps", -1)), refit_converged=refit_ok,
-                      refit_message=str(getattr(sb, "message", "")))
+        sb = res.best.best  # the refit's StartResult (optimiser steps and status)
+        moved = float(np.max(np.abs(np.asarray(sb.z) - z0)))
+        uphill = sb.chi2 > c_start * (1.0 + 1e-9) + 1e-9
+        stuck = moved < 1e-8 and dec_start > 1.0
+        refit_ok = bool(sb.converged) and not uphill and not stuck
+        why = ("" if refit_ok else sb.message if not sb.converged else
+               f"ended at chi2 {sb.chi2:.8g} above its start's {c_start:.8g}" if uphill else
+               f"did not move, but a Gauss-Newton step from its start would lower chi2 by {dec_start:.3g}")
+        h.info.update(refit_steps=int(sb.n_steps), refit_converged=refit_ok, refit_message=str(sb.message),
+                      refit_chi2_start=float(c_start), refit_decrement_start=dec_start, refit_moved_z=moved,
+                      refit_rejected=why)
         hist.append(h)
         log(f"  outer {k} ({correction}): log Mdot {h.params['log_mdot']:.4f} +- {h.errors.get('log_mdot', 0):.4f} "
             f"(moved {h.dlog_mdot:+.4f}), R_out {h.params['r_out_au']:.2f}, chi2/dof {h.chi2_reduced:.4f}; full model "
             f"{h.full_flux_jy:.4g} Jy, D {h.correction_flux_jy:+.4g} Jy, MC noise chi2 {mc_chi2:.3g} "
-            f"({full.n_packets} packets, {t_full:.0f} s), refit {t_fit:.0f} s")
+            f"({full.n_packets} packets, {t_full:.0f} s), refit {t_fit:.0f} s ({sb.n_steps} steps)")
         if not refit_ok:  # a refit that failed is not a fixed point: stop, unconverged
-            log(f"  outer {k}: the refit did not converge ({h.info['refit_message']}); stopping")
+            stop = f"outer {k}: the refit is not a fixed point ({why})"
+            log(f"  {stop}; stopping")
             break
         if abs(h.dlog_mdot) < max(h.errors.get("log_mdot", 0.0), float(tol_log_mdot)):
             converged = True
+            stop = (f"outer {k}: log Mdot moved {h.dlog_mdot:+.4f} dex < max(1 sigma, tol_log_mdot = "
+                    f"{float(tol_log_mdot):g})")
             break
-    return MCLoopResult(tuple(hist), res, prob, converged, correction)
+    mc_cov = None
+    if full is not None and full.noise is not None and corr is not None:
+        pb = {n: jnp.asarray(v, jnp.float64) for n, v in res.best.params.items()}
+        dn = [np.asarray(DiscFrameCorrection(np.asarray(d, float), corr.pixel_arcsec).sky(
+            base.grid, pb, base.distance_pc, *base.centre_offset_arcsec)) for d in full.noise]
+        mc_cov = _mc_parameter_covariance(prog, arrs, res.best.best.z, m, dn)
+    return MCLoopResult(tuple(hist), res, prob, converged, correction, mc_cov, stop)

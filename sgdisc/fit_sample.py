@@ -1,6 +1,8 @@
 """Uncertainties for :mod:`sgdisc.fit` beyond the plain Laplace approximation (docs/fit.md,
-"Uncertainties and coverage"): NUTS posterior sampling, refits of many datasets with one
-compilation (coverage studies), and an opt-in model-discrepancy term.
+"Uncertainties and coverage"): NUTS posterior sampling (also of many datasets
+at once, one compiled program vmapped over datasets and chains: ``sample_posterior_batch``),
+refits of many datasets with one compilation (coverage studies), and an opt-in
+model-discrepancy term.
 
     from sgdisc import fit, fit_sample
     res = fit.fit(prob, m_values=(4,), key=jax.random.PRNGKey(0))
@@ -52,8 +54,8 @@ import numpy as np
 from . import fit as _fit
 
 __all__ = ["with_data", "make_refitter", "make_gauss_newton", "laplace_from_hessian", "log_jacobian",
-           "log_posterior_fn", "sample_posterior", "inflate_birge", "FRAC_SPEC", "fractional_nll_fn",
-           "fit_fractional", "coverage_fraction"]
+           "log_posterior_fn", "sample_posterior", "make_batch_sampler", "sample_posterior_batch", "inflate_birge",
+           "FRAC_SPEC", "fractional_nll_fn", "fit_fractional", "coverage_fraction"]
 
 # the fractional systematic f of fit_fractional (dimensionless; 1e-5 is "none" at any S/N of interest)
 FRAC_SPEC = _fit.ParamSpec("frac_sys", 1e-5, 3.0, "log-logit", "", "f_sys")
@@ -155,30 +157,41 @@ def log_posterior_fn(problem, m, data=None, prior: str = "flat"):
     return logp
 
 
-def _nuts_chain_fn(logp_z, z_hat, L, n_warmup: int, n_samples: int, target_accept: float):
-    """(key, u0) -> (u samples, acceptance, divergent, n_integration_steps, step size) for one chain."""
+def _nuts_chain(logp_z, z_hat, L, key, u0, n_warmup: int, n_samples: int, target_accept: float):
+    """One chain in u = L^-1 (z - z_hat): window adaptation from u0, then ``n_samples`` NUTS draws.
+    Returns (u samples, acceptance, divergent, n_integration_steps, ln p(z) of each sample, step
+    size). Pure: z_hat, L and the data inside ``logp_z`` may be traced (the batched sampler vmaps
+    over them)."""
     import blackjax
-
-    z_hat = jnp.asarray(z_hat)
-    L = jnp.asarray(L)
 
     def logp_u(u):
         return logp_z(z_hat + L @ u)
 
-    def chain(key, u0):
-        k_warm, k_run = jax.random.split(key)
-        warm = blackjax.window_adaptation(blackjax.nuts, logp_u, target_acceptance_rate=target_accept)
-        (state, params), _ = warm.run(k_warm, u0, num_steps=n_warmup)
-        kernel = blackjax.nuts(logp_u, **params)
+    k_warm, k_run = jax.random.split(key)
+    warm = blackjax.window_adaptation(blackjax.nuts, logp_u, target_acceptance_rate=target_accept)
+    (state, params), _ = warm.run(k_warm, u0, num_steps=n_warmup)
+    kernel = blackjax.nuts(logp_u, **params)
 
-        def step(st, k):
-            st, info = kernel.step(k, st)
-            return st, (st.position, info.acceptance_rate, info.is_divergent, info.num_integration_steps)
+    def step(st, k):
+        st, info = kernel.step(k, st)
+        return st, (st.position, info.acceptance_rate, info.is_divergent, info.num_integration_steps,
+                    st.logdensity)
 
-        _, out = jax.lax.scan(step, state, jax.random.split(k_run, n_samples))
-        return out + (params["step_size"],)
+    _, out = jax.lax.scan(step, state, jax.random.split(k_run, n_samples))
+    return out + (params["step_size"],)
 
-    return chain
+
+def _nuts_chain_fn(logp_z, z_hat, L, n_warmup: int, n_samples: int, target_accept: float):
+    """(key, u0) -> the outputs of :func:`_nuts_chain` for one chain."""
+    z_hat = jnp.asarray(z_hat)
+    L = jnp.asarray(L)
+    return lambda key, u0: _nuts_chain(logp_z, z_hat, L, key, u0, n_warmup, n_samples, target_accept)
+
+
+def _check_counts(n_warmup, n_samples, n_chains):
+    for name, v in (("n_warmup", n_warmup), ("n_samples", n_samples), ("n_chains", n_chains)):
+        if int(v) != v or v < 1:
+            raise ValueError(f"{name} must be a positive integer, got {v!r}")
 
 
 def sample_posterior(problem, m, z0, key, n_warmup: int = 300, n_samples: int = 500, n_chains: int = 2,
@@ -192,16 +205,15 @@ def sample_posterior(problem, m, z0, key, n_warmup: int = 300, n_samples: int = 
     Returns ``samples`` {name: (n_chains * n_samples,) physical}, ``z`` (n_chains, n_samples,
     n_free), ``median``, ``std``, ``interval`` (the central 68.27 % interval per parameter),
     ``acceptance`` (mean), ``divergences`` (count), ``rhat`` and ``ess`` per parameter (BlackJAX
-    diagnostics; rhat needs >= 2 chains), ``step_size``, ``mean_integration_steps``, ``prior``."""
+    diagnostics; rhat needs >= 2 chains), ``step_size``, ``mean_integration_steps``, ``prior``,
+    ``logdensity`` (n_chains, n_samples): ln p(z | d) of each sample (for highest-density regions)."""
     try:
         import blackjax  # noqa: F401
     except ImportError as e:  # pragma: no cover
         raise ImportError("sample_posterior needs BlackJAX: pip install 'sgdisc[sample]'") from e
     from blackjax.diagnostics import effective_sample_size, potential_scale_reduction
 
-    for name, v in (("n_warmup", n_warmup), ("n_samples", n_samples), ("n_chains", n_chains)):
-        if int(v) != v or v < 1:
-            raise ValueError(f"{name} must be a positive integer, got {v!r}")
+    _check_counts(n_warmup, n_samples, n_chains)
     z0 = np.asarray(z0, np.float64)
     if z0.shape != (problem.n_free,):
         raise ValueError(f"z0: expected shape ({problem.n_free},), got {z0.shape}")
@@ -213,13 +225,76 @@ def sample_posterior(problem, m, z0, key, n_warmup: int = 300, n_samples: int = 
                            target_accept)
     k_init, k_run = jax.random.split(key)
     u0 = 0.5 * jax.random.normal(k_init, (n_chains, problem.n_free))
-    u, acc, div, nsteps, eps = jax.jit(jax.vmap(chain))(jax.random.split(k_run, n_chains), u0)
+    u, acc, div, nsteps, lp, eps = jax.jit(jax.vmap(chain))(jax.random.split(k_run, n_chains), u0)
     z = np.asarray(z0[None, None, :] + np.einsum("ij,csj->csi", L, np.asarray(u)))
-    return _summarise(problem, z, np.asarray(acc), np.asarray(div), np.asarray(nsteps), np.asarray(eps),
-                      prior, potential_scale_reduction, effective_sample_size)
+    return _summarise(problem, z, np.asarray(acc), np.asarray(div), np.asarray(nsteps), np.asarray(lp),
+                      np.asarray(eps), prior, potential_scale_reduction, effective_sample_size)
 
 
-def _summarise(problem, z, acc, div, nsteps, eps, prior, rhat_fn, ess_fn) -> dict:
+def make_batch_sampler(problem, m, n_warmup: int = 300, n_samples: int = 500, n_chains: int = 2,
+                       prior: str = "flat", target_accept: float = 0.8):
+    """Jitted (keys (B, 2), z0 (B, k), L (B, k, k), data (B, *shape)) -> (u, acceptance, divergent,
+    n_integration_steps, ln p, step_size), leading axes (B, n_chains): the NUTS of
+    :func:`sample_posterior` for B datasets of the problem's shape at once, one compiled program vmapped over datasets and
+    chains (the data, optimum z0 and preconditioner L, L L^T = cov_z, are arguments, as in
+    :func:`make_refitter`), for coverage studies. Dataset j runs exactly as ``sample_posterior``
+    with ``key=keys[j]`` (same u0, same chain keys). Under vmap each NUTS step's tree building runs
+    to the batch's longest trajectory: in the whitened u-space the trajectories are all short
+    (3-7 leapfrog steps at S/N 70), so little is wasted."""
+    try:
+        import blackjax  # noqa: F401
+    except ImportError as e:  # pragma: no cover
+        raise ImportError("make_batch_sampler needs BlackJAX: pip install 'sgdisc[sample]'") from e
+    _check_counts(n_warmup, n_samples, n_chains)
+    log_posterior_fn(problem, m, prior=prior)  # validates prior
+    n_warmup, n_samples, n_chains, k = int(n_warmup), int(n_samples), int(n_chains), problem.n_free
+
+    def one(key, z_hat, L, data):
+        logp = log_posterior_fn(problem, m, data, prior)
+        k_init, k_run = jax.random.split(key)
+        u0 = 0.5 * jax.random.normal(k_init, (n_chains, k))
+        return jax.vmap(lambda kc, u: _nuts_chain(logp, z_hat, L, kc, u, n_warmup, n_samples, target_accept))(
+            jax.random.split(k_run, n_chains), u0)
+
+    return jax.jit(jax.vmap(one))
+
+
+def sample_posterior_batch(problem, m, z0, keys, data, cov_z=None, n_warmup: int = 300, n_samples: int = 500,
+                           n_chains: int = 2, prior: str = "flat", target_accept: float = 0.8,
+                           sampler=None) -> list:
+    """:func:`sample_posterior` on B datasets at once: ``z0`` (B, n_free) their optima, ``keys``
+    (B, 2) one PRNG key each (e.g. ``jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(B))``),
+    ``data`` (B, *shape) (images or direct-uv visibilities), ``cov_z`` (B, n_free, n_free) the
+    preconditioners (default: each dataset's Gauss-Newton Laplace covariance). ``sampler``: a
+    :func:`make_batch_sampler` of the same settings, to reuse its compilation between calls.
+    Returns one ``sample_posterior`` dict per dataset."""
+    from blackjax.diagnostics import effective_sample_size, potential_scale_reduction
+
+    z0 = np.asarray(z0, np.float64)
+    if z0.ndim != 2 or z0.shape[1] != problem.n_free:
+        raise ValueError(f"z0: expected shape (B, {problem.n_free}), got {z0.shape}")
+    B = z0.shape[0]
+    keys = jnp.asarray(keys)
+    if keys.shape[0] != B or np.shape(data)[0] != B:
+        raise ValueError(f"keys, data: expected {B} of each (one per row of z0), got {keys.shape[0]} and "
+                         f"{np.shape(data)[0]}")
+    if cov_z is None:
+        gn = make_gauss_newton(problem, m)
+        cov_z = np.stack([laplace_from_hessian(problem, z, np.asarray(gn(jnp.asarray(z))))["cov_z"] for z in z0])
+    cov_z = np.asarray(cov_z, np.float64)
+    if cov_z.shape != (B, problem.n_free, problem.n_free):
+        raise ValueError(f"cov_z: expected shape ({B}, {problem.n_free}, {problem.n_free}), got {cov_z.shape}")
+    L = np.linalg.cholesky(0.5 * (cov_z + np.swapaxes(cov_z, 1, 2)))
+    if sampler is None:
+        sampler = make_batch_sampler(problem, m, n_warmup, n_samples, n_chains, prior, target_accept)
+    u, acc, div, nsteps, lp, eps = (np.asarray(a) for a in sampler(keys, jnp.asarray(z0), jnp.asarray(L),
+                                                                   jnp.asarray(data)))
+    z = z0[:, None, None, :] + np.einsum("bij,bcsj->bcsi", L, u)
+    return [_summarise(problem, z[j], acc[j], div[j], nsteps[j], lp[j], eps[j], prior, potential_scale_reduction,
+                       effective_sample_size) for j in range(B)]
+
+
+def _summarise(problem, z, acc, div, nsteps, lp, eps, prior, rhat_fn, ess_fn) -> dict:
     specs = [problem.specs[n] for n in problem.free]
     x = np.stack([np.asarray(s.to_x(jnp.asarray(z[..., k]))) for k, s in enumerate(specs)], axis=-1)
     flat = x.reshape(-1, x.shape[-1])
@@ -233,7 +308,8 @@ def _summarise(problem, z, acc, div, nsteps, eps, prior, rhat_fn, ess_fn) -> dic
             "interval": {n: (float(lo[k]), float(hi[k])) for k, n in enumerate(names)},
             "acceptance": float(acc.mean()), "divergences": int(div.sum()),
             "rhat": dict(zip(names, np.atleast_1d(rhat).tolist())), "ess": dict(zip(names, np.atleast_1d(ess).tolist())),
-            "step_size": np.atleast_1d(eps).tolist(), "mean_integration_steps": float(nsteps.mean()), "prior": prior}
+            "step_size": np.atleast_1d(eps).tolist(), "mean_integration_steps": float(nsteps.mean()), "prior": prior,
+            "logdensity": lp}
 
 
 # ------------------------------------------------------------------------ model discrepancy

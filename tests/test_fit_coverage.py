@@ -84,6 +84,73 @@ def test_nuts_recovers_a_gaussian_posterior_in_the_physical_parameters():
         fit_sample.sample_posterior(prob, 4, z_hat, jax.random.PRNGKey(0), n_samples=0)
 
 
+class _AnalyticData:
+    """A loss whose 'data' are the posterior means mu, so that with_data gives other datasets."""
+
+    def __init__(self, mu):
+        self.data = jnp.asarray(mu)
+
+
+class _AnalyticDataProblem(_AnalyticProblem):
+    """_AnalyticProblem with mu held as the loss's image data (fit_sample.with_data swaps it)."""
+
+    kind = "image"
+
+    def __init__(self, mu, s, names=("r_out_au", "log_mdot")):
+        super().__init__(mu, s, names)
+        self.loss = _AnalyticData(mu)
+
+    def chi2(self, z, m):
+        x = jnp.stack([self.specs[n].to_x(z[k]) for k, n in enumerate(self.free)])
+        return jnp.sum(((x - self.loss.data) / self.s) ** 2)
+
+
+def _analytic_batch(mus, s):
+    prob = _AnalyticDataProblem(mus[0], s)
+    z0 = np.array([[prob.specs[n].to_z(v) for n, v in zip(prob.free, mu)] for mu in mus])
+    jac = np.array([[float(prob.specs[n].dx_dz(z[k])) for k, n in enumerate(prob.free)] for z in z0])
+    cov = np.stack([np.diag((s / j) ** 2) * 1.5 for j in jac])
+    return prob, z0, cov
+
+
+def test_batched_sampler_refuses_mismatched_batches():
+    s = np.array([6.0, 0.3])
+    prob, z0, cov = _analytic_batch(np.array([[30.0, -7.0], [40.0, -6.5]]), s)
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    with pytest.raises(ValueError, match="z0"):
+        fit_sample.sample_posterior_batch(prob, 4, z0[0], keys, np.zeros((2, 2)), cov)
+    with pytest.raises(ValueError, match="keys, data"):
+        fit_sample.sample_posterior_batch(prob, 4, z0, keys[:1], np.zeros((2, 2)), cov)
+    with pytest.raises(ValueError, match="cov_z"):
+        fit_sample.sample_posterior_batch(prob, 4, z0, keys, np.zeros((2, 2)), cov[:, :1])
+    with pytest.raises(ValueError, match="n_chains"):
+        fit_sample.make_batch_sampler(prob, 4, n_chains=0)
+
+
+@pytest.mark.extended  # ~15-40 s of CPU (NUTS compilations), run by .ci/run after the default suite
+def test_batched_sampler_gives_each_dataset_its_own_posterior():
+    """Three 'datasets' of the analytic problem (posterior means mu_j in the loss's data): the
+    vmapped sampler's samples of dataset j have mean mu_j within 5 Monte Carlo s.e. (from the ESS)
+    and std s within 15 %, so the data reach the right lanes; and dataset 1 is sample_posterior
+    with the same key (same u0 and chain keys) to 1e-3 of s (vmapped floating point: measured
+    2e-4 after 1000 steps)."""
+    pytest.importorskip("blackjax")
+    mus, s = np.array([[30.0, -7.0], [45.0, -6.6], [22.0, -7.4]]), np.array([6.0, 0.3])
+    prob, z0, cov = _analytic_batch(mus, s)
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    posts = fit_sample.sample_posterior_batch(prob, 4, z0, keys, mus, cov, n_warmup=200, n_samples=800)
+    for j, post in enumerate(posts):
+        assert post["divergences"] == 0
+        for k, n in enumerate(prob.free):
+            x = post["samples"][n]
+            assert abs(x.mean() - mus[j, k]) < 5 * s[k] / math.sqrt(post["ess"][n]), (j, n, x.mean())
+            assert x.std() == pytest.approx(s[k], rel=0.15), (j, n)
+            assert post["rhat"][n] < 1.05
+    one = fit_sample.sample_posterior(prob, 4, z0[1], keys[1], n_warmup=200, n_samples=800, data=mus[1], cov_z=cov[1])
+    for k, n in enumerate(prob.free):
+        assert np.allclose(one["samples"][n], posts[1]["samples"][n], rtol=0, atol=1e-3 * s[k]), n
+
+
 @pytest.fixture(scope="module")
 def small_study():
     from fit_coverage import make_problem
@@ -176,3 +243,60 @@ def test_nuts_on_the_fit_problem_agrees_with_laplace(small_study):
         lo, hi = post["interval"][n]
         assert (hi - lo) / 2 == pytest.approx(lap["errors"][n], rel=0.25), n
         assert post["rhat"][n] < 1.05
+
+
+@pytest.mark.extended  # ~210 CPU s (80 s of it compiling LM, Gauss-Newton and NUTS; load 4-10), run by .ci/run
+def test_nuts_intervals_cover_the_truth_on_the_fit_own_model():
+    """NUTS coverage, small (experiments/fit_coverage_nuts.py is the full study): 16 beam-mode images
+    of the fit's own model (24^2 px of 0.035", n_sub 2, 24 radii, peak S/N 71, m = 4; free log Mdot,
+    R_out, i, PA), each refitted by LM and sampled by NUTS (flat physical prior, 1 chain of 100
+    warmup + 150 draws, all 16 in one vmapped call). With d_j^2 = (zbar_j - z_true)^T S_j^-1
+    (zbar_j - z_true), zbar_j and S_j the posterior mean and covariance of the samples in z, right
+    posteriors give d^2 ~ chi^2(4): mean 4 +- 0.71 (bound: 3 s.e.). The 64 central 68.27 %
+    intervals contain the truth 68.27 +- 17.5 % of the time (3 binomial s.e., as if independent)
+    and the pooled pulls (median - truth)/std have std 1 +- 0.27 (3 s.e.). Posterior widths 25 %
+    too small give mean d^2 = 4/0.75^2 = 7.1 in expectation, caught with probability 0.8 by the
+    d^2 bound (chi^2(64)/16/0.5625 > 6.12); on these 16 datasets the test checks that it is caught
+    (the same statistics with every posterior shrunk by 0.75 must fail). Measured: mean d^2 3.55,
+    coverage 66 %, pull std 0.97; shrunk by 0.75: 6.30, 47 %, 1.29 (all three bounds fail)."""
+    pytest.importorskip("blackjax")
+    from fit_coverage import P68, TRUTH, make_problem
+
+    prob, z_true, draw, _ = make_problem(npix=24, pix=0.035, n_sub=2, n_radii=24, rms=1e-4)
+    n, key = 16, jax.random.PRNGKey(16)
+    refit = fit_sample.make_refitter(prob, 4.0, rtol=1e-8, atol=1e-8, max_steps=200)
+    D = [draw(jax.random.fold_in(key, i)) for i in range(n)]
+    Z = []
+    for i, d in enumerate(D):
+        z, c2, _, res = refit(jnp.asarray(prob.z_init), d)
+        assert fit._result_message(res)[0] == "successful" and np.isfinite(float(c2)), i
+        Z.append(np.asarray(z))
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, 10_000), i))(jnp.arange(n))
+    posts = fit_sample.sample_posterior_batch(prob, 4.0, np.array(Z), keys, jnp.stack(D), n_warmup=100,
+                                              n_samples=150, n_chains=1)
+    x_true = np.array([TRUTH[k] for k in prob.free])
+
+    def stats_of(shrink):
+        d2, inside, pulls = [], [], []
+        for post in posts:
+            zs = post["z"].reshape(-1, prob.n_free)
+            zbar = zs.mean(axis=0)
+            d2.append((zbar - z_true) @ np.linalg.solve(np.cov(zs.T) * shrink**2, zbar - z_true))
+            for k, name in enumerate(prob.free):
+                x = post["samples"][name]
+                med = np.median(x)
+                lo, hi = med + shrink * (np.percentile(x, [50 * (1 - P68), 50 * (1 + P68)]) - med)
+                inside.append(lo <= x_true[k] <= hi)
+                pulls.append((med - x_true[k]) / (shrink * x.std(ddof=1)))
+        return np.mean(d2), np.mean(inside), np.std(pulls, ddof=1)
+
+    def passes(st):
+        m, c, s = st
+        return (abs(m - 4) < 3 * math.sqrt(8 / n), abs(c - P68) < 3 * math.sqrt(P68 * (1 - P68) / (4 * n)),
+                abs(s - 1) < 3 / math.sqrt(2 * (4 * n - 1)))
+
+    assert sum(p["divergences"] for p in posts) == 0
+    assert min(p["acceptance"] for p in posts) > 0.6
+    right = stats_of(1.0)
+    assert all(passes(right)), right
+    assert not all(passes(stats_of(0.75))), stats_of(0.75)  # the test can see widths 25 % too small

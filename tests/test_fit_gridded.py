@@ -158,6 +158,52 @@ def test_gridded_fit_lands_on_the_direct_optimum(case_c):
     assert rg.best.chi2 == pytest.approx(rd.best.chi2, rel=1e-7)
 
 
+class _CurveFit:
+    """A 5-parameter nonlinear least-squares problem in _lm_normal's interface (chi2, gauss_newton,
+    n_data): y = a exp(-b x) + c sin(d x + e) + noise, sigma = 0.01."""
+
+    def __init__(self):
+        x = np.linspace(0.0, 4.0, 200)
+        rng = np.random.default_rng(1)
+        self.x = jnp.asarray(x)
+        self.y = jnp.asarray(2.0 * np.exp(-1.3 * x) + 0.5 * np.sin(2.1 * x + 0.3) + 0.01 * rng.standard_normal(x.size))
+        self.n_data = x.size
+
+    def residuals(self, z, m=0.0):
+        return (z[0] * jnp.exp(-z[1] * self.x) + z[2] * jnp.sin(z[3] * self.x + z[4]) - self.y) / 0.01
+
+    def chi2(self, z, m):
+        r = self.residuals(z)
+        return jnp.sum(r * r)
+
+    def gauss_newton(self, z, m):
+        r, J = self.residuals(z), jax.jacfwd(self.residuals)(z)
+        return jnp.sum(r * r), J.T @ r, J.T @ J
+
+
+def test_lm_normal_with_jacobian_reuse_lands_on_the_least_squares_optimum():
+    # the normal-equation LM with and without Jacobian reuse (fit.LM_REUSE_RHO) against scipy's
+    # trust-region least squares (a reference code) on the residuals: the optima agree to 1 % of
+    # the Laplace sigma (LM's rtol = 1e-7 stops ~0.5 % short), and reuse computes fewer Jacobians than a new one at every accepted step
+    from scipy.optimize import least_squares
+
+    jax.config.update("jax_enable_x64", True)
+    p = _CurveFit()
+    z0 = jnp.array([1.0, 1.0, 0.3, 1.8, 0.0])
+    ref = least_squares(lambda z: np.asarray(p.residuals(jnp.asarray(z))), np.asarray(z0), method="trf",
+                        xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    _, _, H = p.gauss_newton(jnp.asarray(ref.x), 0.0)
+    sigma = np.sqrt(np.diag(np.linalg.inv(np.asarray(H))))
+    out = {}
+    for rho in (fit.LM_REUSE_RHO, None):
+        z, c2, k, status, n_jac = jax.jit(fit._lm_normal(p, 1e-7, 1e-7, 200, reuse_rho=rho, with_jacobians=True))(z0, 0.0)
+        assert int(status) == 0, (rho, int(status))
+        assert np.all(np.abs(np.asarray(z) - ref.x) < 0.01 * sigma), (rho, (np.asarray(z) - ref.x) / sigma)
+        assert abs(float(c2) - 2 * ref.cost) < 1e-4  # chi^2 at its minimum (a 1-sigma change is 1)
+        out[rho] = (int(k), int(n_jac))
+    assert out[fit.LM_REUSE_RHO][1] < out[None][1], out
+
+
 # ------------------------------------------------------------------- image-plane memory budget
 def _image(npix, pix=0.01, bmaj=0.05):
     img = np.zeros((npix, npix))

@@ -104,25 +104,34 @@ def _image_data(model, p, m, rms=1e-5):
     return fit.ImageData(img, model.grid.pixel_arcsec, beam, rms, FREQ)
 
 
-def test_stopping_rule_and_bookkeeping(monkeypatch):
-    """Stub fits whose log Mdot moves by 0.3, 0.05, 0.001 dex (1 sigma = 0.01): the loop must stop
-    after the third correction, converged; each refit must start from the previous best fit with
-    the Monte Carlo's emission temperature in its model ('t_table'), one key per iteration; with
-    n_outer = 2 it must stop unconverged."""
+def _stub_loop(monkeypatch, path, refit_end=None):
+    """The loop with stub fits (log Mdot along ``path``; 1 sigma 0.01) and a stub full model:
+    returns (starts, keys, run) where starts records (log Mdot of each fit's start, T table in
+    its model), keys the Monte Carlo keys and run(**kw) runs the loop. refit_end(z0) -> (z,
+    chi2, chi2 at the start, decrement at the start) sets how each refit ends (default: it
+    moves and lowers chi^2)."""
     from types import SimpleNamespace
 
     mdl = _model(npix=15, star=None)
     data = fit.ImageData(np.zeros((15, 15)), 0.08, Beam(0.25, 0.25, 0.0), 1e-5, FREQ)
     prob = fit.FitProblem(mdl, data, free=("log_mdot", "r_out_au"), init={"log_mdot": -7.5, "r_out_au": 40.0})
-    path = iter([-7.0, -7.3, -7.35, -7.351, -7.4])
+    path = iter(path)
     starts, keys = [], []
+
+    def result(problem_init, lm, sb):
+        params = {**{k: float(v) for k, v in problem_init.items()}, "log_mdot": lm, "r_out_au": 50.0}
+        return SimpleNamespace(best=SimpleNamespace(params=params, errors={"log_mdot": 0.01, "r_out_au": 0.1},
+                                                    gof={"chi2": 300.0, "chi2_reduced": 1.5}, best=sb))
 
     def stub_fit(problem, m_values, n_starts, key, **kw):
         starts.append((problem.init["log_mdot"], problem.model.t_table is not None))
-        lm = next(path)
-        params = {**{k: float(v) for k, v in problem.init.items()}, "log_mdot": lm, "r_out_au": 50.0}
-        return SimpleNamespace(best=SimpleNamespace(params=params, errors={"log_mdot": 0.01, "r_out_au": 0.1},
-                                                    gof={"chi2": 300.0, "chi2_reduced": 1.5}))
+        return result(problem.init, next(path), None)
+
+    def stub_refit(prog, m, z0, arrs, *a):
+        starts.append((float(prog.template.specs["log_mdot"].to_x(z0[0])), "t_r" in arrs))
+        z, c2, c0, dec = refit_end(z0) if refit_end else (np.asarray(z0) + 0.1, 300.0, 400.0, 100.0)
+        sb = SimpleNamespace(z=z, chi2=c2, converged=True, n_steps=5, message="successful")
+        return result(prog.template.init, next(path), sb), c0, dec
 
     def full(model, p, m, key):
         keys.append(np.asarray(jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key))
@@ -131,17 +140,50 @@ def test_stopping_rule_and_bookkeeping(monkeypatch):
                                 0.0, 0.0)
 
     monkeypatch.setattr(fit_mc._fit, "fit", stub_fit)
-    res = fit_mc.fit_with_mc_correction(prob, M, key=jax.random.PRNGKey(1), n_outer=4, correction="t_table",
-                                        full_image=full)
+    monkeypatch.setattr(fit_mc, "_refit", stub_refit)
+    run = lambda **kw: fit_mc.fit_with_mc_correction(prob, M, key=jax.random.PRNGKey(1), correction="t_table",  # noqa: E731
+                                                     full_image=full, **kw)
+    return starts, keys, run
+
+
+def test_stopping_rule_and_bookkeeping(monkeypatch):
+    """Stub fits whose log Mdot moves by 0.3, 0.05, 0.001 dex (1 sigma = 0.01): the loop must stop
+    after the third correction, converged; each refit must start from the previous best fit with
+    the Monte Carlo's emission temperature in its model ('t_table'), one key per iteration; with
+    n_outer = 2 it must stop unconverged."""
+    starts, keys, run = _stub_loop(monkeypatch, [-7.0, -7.3, -7.35, -7.351, -7.4])
+    res = run(n_outer=4)
     assert res.converged and [h.k for h in res.history] == [0, 1, 2, 3]
     np.testing.assert_allclose([h.dlog_mdot for h in res.history[1:]], [-0.3, -0.05, -0.001], atol=1e-12)
-    assert starts[0] == (-7.5, False) and starts[1:] == [(-7.0, True), (-7.3, True), (-7.35, True)]
+    assert starts[0] == (-7.5, False)
+    np.testing.assert_allclose([s[0] for s in starts[1:]], [-7.0, -7.3, -7.35], atol=1e-9)
+    assert all(s[1] for s in starts[1:])
     assert len({k.tobytes() for k in keys}) == 3  # a fresh Monte Carlo key per iteration
-    assert res.params["log_mdot"] == -7.351 and res.correction == "t_table"
-    path = iter([-7.0, -7.3, -7.35])
-    res2 = fit_mc.fit_with_mc_correction(prob, M, key=jax.random.PRNGKey(1), n_outer=2, correction="t_table",
-                                         full_image=full)
+    assert res.params["log_mdot"] == -7.351 and res.correction == "t_table" and "moved" in res.stop_reason
+    # the error budget: the last step (0.001 dex) and the Laplace sigma, in quadrature
+    b = res.error_budget({"log_mdot": 0.1})["log_mdot"]
+    assert b["loop"] == pytest.approx(0.001) and b["statistical"] == 0.01 and b["monte_carlo"] == 0.0
+    assert b["total"] == pytest.approx(np.sqrt(0.001**2 + 0.01**2 + 0.1**2))
+    _, _, run2 = _stub_loop(monkeypatch, [-7.0, -7.3, -7.35])
+    res2 = run2(n_outer=2)
     assert not res2.converged and len(res2.history) == 3
+
+
+def test_a_refit_that_goes_uphill_or_stalls_is_not_a_fixed_point(monkeypatch):
+    """A refit whose optimiser says 'successful' is accepted only if it ends at or below its
+    start's chi^2, and, where it did not move, no Gauss-Newton step would have lowered chi^2 by
+    more than 1. (Session 9's case-D refit 'converged' without moving while chi^2 rose.)"""
+    _, _, run = _stub_loop(monkeypatch, [-7.0, -7.3, -7.3], lambda z0: (np.asarray(z0) + 0.1, 500.0, 400.0, 50.0))
+    res = run(n_outer=3)
+    assert not res.converged and len(res.history) == 2 and "above its start" in res.stop_reason
+    assert res.history[1].info["refit_converged"] is False
+    _, _, run = _stub_loop(monkeypatch, [-7.0, -7.0, -7.0], lambda z0: (np.asarray(z0), 400.0, 400.0, 50.0))
+    res = run(n_outer=3)
+    assert not res.converged and "did not move" in res.stop_reason
+    # not moving where no step helps is a fixed point: the stopping rule ends the loop, converged
+    _, _, run = _stub_loop(monkeypatch, [-7.0, -7.0, -7.0], lambda z0: (np.asarray(z0), 400.0, 400.0, 1e-3))
+    res = run(n_outer=3)
+    assert res.converged and len(res.history) == 2
 
 
 @pytest.mark.slow
@@ -193,6 +235,49 @@ def test_defect_correction_converges_to_the_truth_of_a_model_the_thin_fit_lacks(
     assert abs(res.params["log_mdot"] + 7.0) < 0.003 and abs(res.params["r_out_au"] / 50.0 - 1) < 0.01
 
 
+@pytest.mark.extended  # compiles the loop's shared refit program (~20 s); CI runs it after the default tier
+def test_shared_refit_program_and_the_monte_carlo_error_propagation():
+    """The refits' one compiled program (_RefitProgram, D and the resampling term as arguments):
+    (1) two different corrections through the same program give the optimum a separately built
+    problem with that correction as constants gives; (2) the first-order shift of the optimum by
+    an extra sky term (the Monte Carlo noise propagation behind ``MCLoopResult.mc_cov``) equals
+    the shift of an actual refit with that term added, to 3 % (a small perturbation: the
+    second-order remainder is ~1 %)."""
+    mdl = _model(npix=15, star=None)
+    truth = _params()
+    data = _image_data(mdl, {**truth, "t_scale": jnp.asarray(1.2)}, M)
+    hot = np.asarray(fit_mc.thin_reference_image(mdl, {**truth, "t_scale": jnp.asarray(1.2)}, M, oversample=1))
+    cold = np.asarray(fit_mc.thin_reference_image(mdl, truth, M, oversample=1))
+    zero = np.zeros((15, 15))
+    init = {"log_mdot": -7.1, "r_out_au": 48.0}
+    model0 = dataclasses.replace(mdl, sky_correction=fit_mc.DiscFrameCorrection(hot - cold, 0.08, zero))
+    prob = fit.FitProblem(model0, data, free=("log_mdot", "r_out_au"), init=init)
+    prog = fit_mc._RefitProgram(prob, "lm", 1e-10, 1e-10, 200)
+    z0 = np.asarray(prob.z_init)
+    opt = {}
+    for name, D in (("hot", hot - cold), ("half", 0.5 * (hot - cold))):
+        arrs = {"D": jnp.asarray(D), "fixed": jnp.asarray(zero)}
+        res, c0, dec = fit_mc._refit(prog, M, z0, arrs, "lm", 1e-10, 1e-10, 200)
+        own = fit.FitProblem(dataclasses.replace(mdl, sky_correction=fit_mc.DiscFrameCorrection(D, 0.08, zero)), data,
+                             free=("log_mdot", "r_out_au"), init=init)
+        ref = fit.fit(own, m_values=(M,), n_starts=1, rtol=1e-10, atol=1e-10)
+        for n in ("log_mdot", "r_out_au"):
+            assert res.best.params[n] == pytest.approx(ref.best.params[n], rel=1e-6, abs=1e-8), (name, n)
+        assert c0 >= res.best.gof["chi2"] and dec > 0
+        opt[name] = (res, arrs)
+    res, arrs = opt["hot"]
+    assert abs(res.best.params["log_mdot"] + 7.0) < 1e-4  # the hot correction recovers the truth
+    z = np.asarray(res.best.best.z)
+    rng = np.random.default_rng(5)
+    extra = 0.01 * np.abs(hot - cold).max() * rng.standard_normal((15, 15))
+    pred = fit_mc._linear_shifts(prog, arrs, z, M, [extra])[0]
+    moved, _, _ = fit_mc._refit(prog, M, z, {**arrs, "fixed": arrs["fixed"] + jnp.asarray(extra)}, "lm", 1e-12,
+                                1e-12, 200)
+    actual = np.array([moved.best.params[n] - res.best.params[n] for n in ("log_mdot", "r_out_au")])
+    assert np.all(np.abs(actual) > 0)
+    np.testing.assert_allclose(pred, actual, rtol=0.03)
+
+
 def test_bad_inputs_name_the_parameter():
     mdl = _model(star=None)
     data = fit.ImageData(np.zeros((15, 15)), 0.08, Beam(0.25, 0.25, 0.0), 1e-5, FREQ)
@@ -207,3 +292,59 @@ def test_bad_inputs_name_the_parameter():
         fit_mc.full_model_image(mdl, _params(), M, key=jax.random.PRNGKey(0), accretion_heating=False)
     with pytest.raises(ValueError, match="temperature"):
         fit_mc.full_model_image(mdl, _params(), M, key=jax.random.PRNGKey(0), temperature="semi-analytic")
+
+
+def _calibrate_module():
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "othercode_calibrate.py"
+    spec = importlib.util.spec_from_file_location("othercode_calibrate", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_model_discrepancy_estimator_recovers_a_known_sigma():
+    """sigma_model^2 = mean(r^2 - s^2): residuals drawn with a model error of 0.1 and per-fit
+    errors s_i in [0.01, 0.05] give 0.1 to within 4 % over 4000 draws (the estimator's relative
+    s.e. is ~1.5 % here); residuals that the s_i explain give 0 (the floor)."""
+    cal = _calibrate_module()
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0.01, 0.05, 4000)
+    r = rng.normal(0.0, np.sqrt(0.1**2 + s**2))
+    assert cal.sigma_model(zip(r, s)) == pytest.approx(0.1, rel=0.04)
+    assert cal.sigma_model(zip(0.5 * s, s)) == 0.0
+
+
+def test_model_discrepancy_file_is_the_calibration_of_the_committed_fits():
+    """sgdisc/data/fit/model_discrepancy.json, which `sgdisc fit` adds to the Monte Carlo loop's
+    error budget, is what experiments/othercode_calibrate.py computes from the committed
+    `sgdisc fit` runs on the other codes' data (experiments/othercode_cli.json): not typed in."""
+    cal = _calibrate_module()
+    rec = fit_mc.model_discrepancy("physical", "image")
+    assert rec is not None
+    fresh = cal.build()["corrections"]["image"]
+    assert rec["n"] == fresh["n"] >= 3
+    for k in ("log_mdot", "r_out_au"):
+        assert rec["sigma"][k] == pytest.approx(fresh["sigma"][k], rel=1e-12)
+    assert fit_mc.model_discrepancy("physical", "both") is None  # not calibrated: no number invented
+
+
+def test_cli_monte_carlo_options_name_their_key():
+    """`[fit] temperature = "monte-carlo"` and its mc_* keys: defaults, and one-line errors naming
+    the key before anything is computed."""
+    from sgdisc.cli.fit import _fit_options
+
+    cfg = {"spiral": {"m": 6}, "disc": {"r_out_au": 60.0}}
+    o = _fit_options({}, cfg)
+    assert (o["temperature"], o["mc_packets"], o["mc_outer"], o["mc_correction"], o["mc_tol_log_mdot"],
+            o["mc_accretion_heating"], o["preset_systematic"]) == ("thin", 100_000, 4, "image", 0.01, True, False)
+    for bad, key in (({"temperature": "mc"}, "fit.temperature"), ({"mc_packets": 10}, "fit.mc_packets"),
+                     ({"mc_outer": 0}, "fit.mc_outer"), ({"mc_correction": "sky"}, "fit.mc_correction"),
+                     ({"mc_tol_log_mdot": -1}, "fit.mc_tol_log_mdot"), ({"preset_systematic": 1}, "fit.preset_systematic"),
+                     ({"temperature": "monte-carlo", "free": ["r_out_au"]}, "fit.temperature"),
+                     ({"temperature": "monte-carlo", "star": False, "mc_accretion_heating": False},
+                      "fit.mc_accretion_heating")):
+        with pytest.raises(ValueError, match=rf"^{key}:"):
+            _fit_options(bad, cfg)

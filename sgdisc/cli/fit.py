@@ -23,6 +23,15 @@ fixed parameters and the starting point) plus an optional ``[fit]`` table:
                                 # O(grid): dirty image + PSF), "auto" (gridded from 1 visibility per model pixel)
     memory_budget_gb = 4.0      # image fits: an image whose fit would exceed it is cropped to the disc's
                                 # field and Fourier-downsampled (>= 3 pixels per beam), else refused
+    temperature = "thin"        # "monte-carlo": after the thin fit, the Monte Carlo outer loop at the best m
+                                # (sgdisc.fit_mc: sgdisc's 3D model with Monte Carlo temperatures as a
+                                # correction, refitted until log Mdot settles)
+    mc_packets = 100000         # Monte Carlo packets per outer iteration
+    mc_outer = 4                # most outer iterations
+    mc_correction = "image"     # "image" (D in the disc frame), "t_table", "both"
+    mc_tol_log_mdot = 0.01      # stop when log Mdot moves less than this [dex] (or its 1 sigma)
+    mc_accretion_heating = true # the Monte Carlo heats with the solver's dissipation too (false: the star alone)
+    preset_systematic = false   # refit with the other disc preset from the best fit; quote the shift
 
 Writes fit.json (best fit, 1-sigma Laplace errors and intervals, covariance, goodness of fit,
 profile over m, every start with its status), model.fits and residual.fits (Jy/beam, on the
@@ -38,13 +47,15 @@ import time
 
 FIT_KEYS = ("free", "m", "n_starts", "solver", "max_steps", "hessian", "seed", "band_cut", "n_sub",
             "r_out_max_au", "star", "bounds", "n_radii", "image_rms_jy_beam", "image_noise", "uv_loss",
-            "memory_budget_gb")
+            "memory_budget_gb", "temperature", "mc_packets", "mc_outer", "mc_correction", "mc_tol_log_mdot",
+            "mc_accretion_heating", "preset_systematic")
 
 
 # what experiments/othercode_fit.py measured on data made by other codes (docs/fit.md)
-SYSTEMATICS_NOTE = ("On data from other codes (Hyperion + CASA) the temperature model and the preset shifted log Mdot "
-                    "by 0.1-1.0 dex while R_out stayed within 10 %: quote log Mdot with that systematic "
-                    "(docs/fit.md, 'Data sgdisc did not make').")
+SYSTEMATICS_NOTE = ("On data from other codes (Hyperion + CASA) the thin model's temperature shifted log Mdot by "
+                    "0.1-1.0 dex and the preset by 0.4-1.4 dex, while R_out stayed within 10 %: fit with [fit] "
+                    "temperature = \"monte-carlo\" for an error budget that includes the first, and quote the "
+                    "preset's shift (preset_systematic = true) (docs/fit.md, 'Data sgdisc did not make').")
 
 
 def add_parser(sub) -> None:
@@ -75,7 +86,9 @@ def _fit_options(doc: dict, cfg: dict) -> dict:
             "m": [int(m_cfg)] if m_cfg != "auto" else [2, 4, 6, 8, 10], "n_starts": 4, "solver": "lm",
             "max_steps": 200, "hessian": "gauss-newton", "seed": 0, "band_cut": 1e-3, "n_sub": 3,
             "r_out_max_au": 2.0 * cfg["disc"]["r_out_au"], "star": True, "bounds": {}, "n_radii": 256,
-            "image_rms_jy_beam": None, "image_noise": "auto", "uv_loss": "auto", "memory_budget_gb": 4.0}
+            "image_rms_jy_beam": None, "image_noise": "auto", "uv_loss": "auto", "memory_budget_gb": 4.0,
+            "temperature": "thin", "mc_packets": 100_000, "mc_outer": 4, "mc_correction": "image",
+            "mc_tol_log_mdot": 0.01, "mc_accretion_heating": True, "preset_systematic": False}
     opts.update(f)
     if not isinstance(opts["free"], list) or not all(isinstance(x, str) for x in opts["free"]):
         raise ValueError("fit.free: must be a list of parameter names")
@@ -109,6 +122,23 @@ def _fit_options(doc: dict, cfg: dict) -> dict:
     b = opts["memory_budget_gb"]
     if not (isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b) and b > 0):
         raise ValueError(f"fit.memory_budget_gb: must be a positive number [GiB], got {b!r}")
+    if opts["temperature"] not in ("thin", "monte-carlo"):
+        raise ValueError(f"fit.temperature: must be 'thin' or 'monte-carlo', got {opts['temperature']!r}")
+    for k, lo in (("mc_packets", 1000), ("mc_outer", 1)):
+        if not isinstance(opts[k], int) or isinstance(opts[k], bool) or opts[k] < lo:
+            raise ValueError(f"fit.{k}: must be an integer >= {lo}, got {opts[k]!r}")
+    if opts["mc_correction"] not in ("image", "t_table", "both"):
+        raise ValueError(f"fit.mc_correction: must be 'image', 't_table' or 'both', got {opts['mc_correction']!r}")
+    t = opts["mc_tol_log_mdot"]
+    if not (isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t) and t >= 0):
+        raise ValueError(f"fit.mc_tol_log_mdot: must be a number >= 0 [dex], got {t!r}")
+    for k in ("mc_accretion_heating", "preset_systematic"):
+        if not isinstance(opts[k], bool):
+            raise ValueError(f"fit.{k}: must be true or false")
+    if opts["temperature"] == "monte-carlo" and "log_mdot" not in opts["free"]:
+        raise ValueError("fit.temperature: the Monte Carlo loop needs log_mdot in fit.free")
+    if opts["temperature"] == "monte-carlo" and not opts["star"] and not opts["mc_accretion_heating"]:
+        raise ValueError("fit.mc_accretion_heating: the Monte Carlo needs a source (fit.star = true, or accretion heating)")
     r = opts["image_rms_jy_beam"]
     if r is not None and not (isinstance(r, (int, float)) and not isinstance(r, bool) and math.isfinite(r) and r > 0):
         raise ValueError(f"fit.image_rms_jy_beam: must be a positive number [Jy/beam], got {r!r}")
@@ -177,6 +207,66 @@ def build_problem(cfg: dict, opts: dict, data, image_data=None):
                           noise_power=noise_power, uv_loss=opts.get("uv_loss", "auto"))
 
 
+def same_loss_problem(prob, model, init):
+    """A FitProblem like ``prob`` (data, free, specs, band cut, image noise power, uv loss) with
+    another model and starting point: the Monte Carlo loop's refits and the preset refit."""
+    from .. import fit
+
+    kw = {"band_cut": prob.loss.band_cut, "noise_power": prob.loss.noise_power} if prob.kind == "image" else \
+        {"uv_loss": prob.uv_loss}
+    return fit.FitProblem(model, prob.data, free=prob.free, init=init, specs=prob.specs, **kw)
+
+
+def monte_carlo_loop(prob, res, opts, log):
+    """The Monte Carlo outer loop (sgdisc.fit_mc) at the thin fit's best m, started from it."""
+    import jax
+
+    from .. import fit_mc
+
+    m = int(res.best.m)
+    log(f"  Monte Carlo outer loop at m = {m}: {opts['mc_correction']} correction, {opts['mc_packets']} packets, "
+        f"at most {opts['mc_outer']} iterations, stop below {opts['mc_tol_log_mdot']:g} dex")
+    one_m = _only_best(res)
+    return fit_mc.fit_with_mc_correction(
+        prob, m, key=jax.random.PRNGKey(opts["seed"] + 1), n_outer=opts["mc_outer"], correction=opts["mc_correction"],
+        n_packets=opts["mc_packets"], initial=one_m, make_problem=lambda model, init: same_loss_problem(prob, model, init),
+        full_kwargs={"accretion_heating": opts["mc_accretion_heating"]}, tol_log_mdot=opts["mc_tol_log_mdot"],
+        fit_kwargs={"solver": opts["solver"], "max_steps": opts["max_steps"]}, log=log)
+
+
+def _only_best(res):
+    from .. import fit
+
+    return fit.FitResult(fits=[res.best], best=res.best, free=res.free, kind=res.kind, timings=res.timings)
+
+
+def preset_shift(prob, best_params: dict, m: int, opts, log) -> dict:
+    """Refit with the other disc preset (thin model, one start from the best fit) and return the
+    shift of every free parameter: the preset as a systematic (docs/fit.md)."""
+    import dataclasses
+
+    import jax
+
+    from .. import fit
+
+    other = {"physical": "hall2016", "hall2016": "physical"}[prob.model.preset]
+    model = dataclasses.replace(prob.model, preset=other, sky_correction=None)
+    init = {**prob.init, **{n: float(best_params[n]) for n in prob.free}}
+    for n in prob.free:  # strictly inside the bounded maps
+        s = prob.specs[n]
+        if s.transform != "linear":
+            eps = 1e-6 * (s.hi - s.lo)
+            init[n] = min(max(init[n], s.lo + eps), s.hi - eps)
+    q = same_loss_problem(prob, model, init)
+    r = fit.fit(q, m_values=(int(m),), n_starts=1, key=jax.random.PRNGKey(opts["seed"] + 2), solver=opts["solver"],
+                max_steps=opts["max_steps"])
+    shift = {n: float(r.best.params[n]) - float(best_params[n]) for n in prob.free}
+    log(f"  preset systematic: refit with preset {other!r}: log Mdot {r.best.params['log_mdot']:.4f} "
+        f"(shift {shift.get('log_mdot', float('nan')):+.3f} dex), chi2/dof {r.best.gof['chi2_reduced']:.4g}")
+    return {"other_preset": other, "params": r.best.params, "shift": shift, "chi2_reduced": r.best.gof["chi2_reduced"],
+            "note": "the thin model refitted with the other preset from the best fit (one start)"}
+
+
 def run_fit(args) -> int:
     from .common import enable_compilation_cache
 
@@ -232,13 +322,23 @@ def run_fit(args) -> int:
         f"{prob.model.grid.pixel_arcsec:.4g}\"")
     res = fit.fit(prob, m_values=opts["m"], n_starts=opts["n_starts"], key=jax.random.PRNGKey(opts["seed"]),
                   solver=opts["solver"], max_steps=opts["max_steps"], hessian=opts["hessian"], log=log)
+    thin_res, loop, extra = res, None, {}
+    if opts["temperature"] == "monte-carlo":
+        t_loop = time.perf_counter()
+        loop = monte_carlo_loop(prob, res, opts, log)
+        res, prob = loop.fit, loop.problem
+        extra["mc_loop"] = _loop_summary(loop, opts, time.perf_counter() - t_loop)
+    if opts["preset_systematic"]:
+        t_p = time.perf_counter()
+        extra["preset_systematic"] = preset_shift(prob, res.best.params, res.best.m, opts, log)
+        extra["preset_systematic"]["wall_s"] = round(time.perf_counter() - t_p, 3)
     best = res.best
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     # model and residual on the observed image's grid (Jy/beam)
     t0 = time.perf_counter()
     if img is None:
-        return _finish(args, res, prob, opts, None, None, t0, t_start, log)
+        return _finish(args, res, prob, opts, None, None, t0, t_start, log, thin_res, loop, extra)
     if prob.kind == "image":
         sky = prob.sky(jax.numpy.asarray(best.best.z), float(best.m))
         model_img = np.asarray(prob.loss.model_image(sky))
@@ -246,7 +346,16 @@ def run_fit(args) -> int:
         im_opts = dict(opts, free=list(opts["free"]))
         prob_img = build_problem(cfg, im_opts, img)
         p = {k: jax.numpy.asarray(v) for k, v in best.params.items()}
-        sky = prob_img.model.sky(p, float(best.m))
+        mdl = prob_img.model
+        if loop is not None:  # the loop's correction on the image's grid (its disc-frame D, T table)
+            import dataclasses
+
+            from ..fit_mc import DiscFrameCorrection
+
+            c = loop.problem.model.sky_correction
+            mdl = dataclasses.replace(mdl, t_table=loop.problem.model.t_table,
+                                      sky_correction=None if c is None else DiscFrameCorrection(c.image, c.pixel_arcsec))
+        sky = mdl.sky(p, float(best.m))
         model_img = np.asarray(prob_img.loss.model_image(sky))
     resid = img.image - model_img
     with afits.open(args.obs) as hd:
@@ -271,7 +380,7 @@ def run_fit(args) -> int:
     afits.PrimaryHDU(put(model_img), header=h2).writeto(out / "model.fits", overwrite=True)
     h2["OBJECT"] = "sgdisc fit residual (data - model)"
     afits.PrimaryHDU(put(resid), header=h2).writeto(out / "residual.fits", overwrite=True)
-    return _finish(args, res, prob, opts, img, resid, t0, t_start, log)
+    return _finish(args, res, prob, opts, img, resid, t0, t_start, log, thin_res, loop, extra)
 
 
 def _check_vis_frequency(freq_ghz: float, cfg: dict) -> None:
@@ -282,19 +391,36 @@ def _check_vis_frequency(freq_ghz: float, cfg: dict) -> None:
                          f"config's {fs}; set scene.freq_ghz = [{freq_ghz:.6g}]")
 
 
-def _finish(args, res, prob, opts, img, resid, t0, t_start, log) -> int:
+def _loop_summary(loop, opts, wall_s: float) -> dict:
+    """fit.json's record of the Monte Carlo loop: every iteration, the stop, the error budget."""
+    from ..fit_mc import model_discrepancy
+
+    disc = model_discrepancy(loop.problem.model.preset, loop.correction)
+    return {"correction": loop.correction, "n_packets": opts["mc_packets"], "converged": loop.converged,
+            "stop_reason": loop.stop_reason, "history": loop.table(), "wall_s": round(wall_s, 3),
+            "mc_covariance": None if loop.mc_cov is None else loop.mc_cov.tolist(),
+            "model_discrepancy": disc, "error_budget": loop.error_budget(disc["sigma"] if disc else None)}
+
+
+def _finish(args, res, prob, opts, img, resid, t0, t_start, log, thin_res=None, loop=None, extra=None) -> int:
     """corner.png and fit.json, and the summary lines (fragmentation inside R_out stated)."""
     import numpy as np
 
     from .. import fit
 
     best = res.best
+    thin_res = thin_res or res
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     fit.corner_plot(out / "corner.png", best, prob.free, prob.specs,
                     title=f"sgdisc fit: m = {best.m}, chi2/dof = {best.gof['chi2_reduced']:.5g} (p = {best.gof['p_value']:.3g})")
     t_out = time.perf_counter() - t0
-    summ = res.summary()
+    summ = thin_res.summary()
+    if loop is not None:  # the loop's last refit is the answer; the thin fit and its m profile stay beside it
+        summ["thin_best"] = summ["best"]
+        summ["best"] = res.best.summary()
+        summ["verdict"] = res.summary()["verdict"]
+    summ.update(extra or {})
     summ["timings_s"]["outputs"] = round(t_out, 3)
     summ["timings_s"]["wall"] = round(time.perf_counter() - t_start, 3)
     summ["inputs"] = {"obs": None if args.obs is None else str(args.obs), "uv": None if args.uv is None else str(args.uv),
@@ -314,8 +440,20 @@ def _finish(args, res, prob, opts, img, resid, t0, t_start, log) -> int:
     log(f"best m = {best.m}: " + ", ".join(f"{k} = {b['params'][k]:.5g} +- {b['errors'][k]:.2g}" for k in prob.free))
     log(f"chi2 = {best.gof['chi2']:.6g} for {best.gof['dof']} dof (reduced {best.gof['chi2_reduced']:.5g}, "
         f"z = {best.gof['z_score']:.3g}, p = {best.gof['p_value']:.3g}): {summ['verdict']}")
+    eb = (extra or {}).get("mc_loop", {}).get("error_budget")
+    if eb:
+        lm = eb.get("log_mdot")
+        log(f"Monte Carlo loop ({'converged' if loop.converged else 'NOT converged'}: {loop.stop_reason}): "
+            f"log Mdot = {b['params']['log_mdot']:.4f} +- {lm['total']:.3f} dex (statistical {lm['statistical']:.2g}, "
+            f"Monte Carlo {lm['monte_carlo']:.2g}, loop {lm['loop']:.2g}, model {lm['model']:.2g})"
+            + (f", R_out = {b['params']['r_out_au']:.4g} +- {eb['r_out_au']['total']:.2g} au" if "r_out_au" in eb else ""))
+    ps = (extra or {}).get("preset_systematic")
+    if ps:
+        log(f"preset systematic: with preset {ps['other_preset']!r}, log Mdot shifts by "
+            f"{ps['shift'].get('log_mdot', float('nan')):+.3f} dex: quote it beside the error")
     if not best.gof.get("acceptable", True):
-        log("note: a poor fit; the +- errors are statistical only. " + SYSTEMATICS_NOTE)
+        log("note: a poor fit; the +- errors are statistical only" + (" (the Monte Carlo loop's budget above adds the rest)"
+                                                                       if eb else "") + ". " + SYSTEMATICS_NOTE)
     if best.disc.get("fragments_inside_r_out"):
         log(f"warning: the best-fit disc fragments inside R_out (max alpha_grav {best.disc['max_alpha_grav']:.3g} "
             "exceeds alpha_crit): a disc of the model family would not be steady there")

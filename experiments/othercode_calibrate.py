@@ -1,0 +1,111 @@
+"""Calibrate the Monte Carlo loop's model discrepancy on data sgdisc did not make, and check it
+by leaving one dataset out (docs/fit.md, "Uncertainties that cover the truth").
+
+Input: experiments/othercode_cli.json (experiments/othercode_cli.py: the whole `sgdisc fit` with
+the loop on the Hyperion + CASA cases). The calibration set is every fit of a preset to its own
+data (the other preset's fits measure the preset systematic, quoted separately). For each fit i
+and parameter (log Mdot [dex]; R_out as a fraction of the truth): r_i = fit - truth and
+s_i^2 = statistical^2 + Monte Carlo^2 + loop^2 (the loop's own error budget, without a model
+term). The model discrepancy is the method-of-moments estimate
+
+    sigma_model^2 = max(0, mean_i (r_i^2 - s_i^2)),
+
+the variance the other terms leave unexplained, so that r_i / sqrt(s_i^2 + sigma_model^2) has
+unit mean square over the calibration set. In-sample that holds by construction; the check is
+leave-one-out: sigma_model from the other fits, and whether |r_i| <= sqrt(s_i^2 + sigma_(-i)^2).
+With a handful of datasets it is a rough number, and the table says how many.
+
+Writes sgdisc/data/fit/model_discrepancy.json (read by sgdisc.fit_mc.model_discrepancy, so that
+`sgdisc fit` adds it to the loop's error budget) and prints the table.
+
+    python3 experiments/othercode_calibrate.py [--check]
+
+--check: recompute and compare with the committed file (exit 1 if they differ).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+FITS = ROOT / "experiments" / "othercode_cli.json"
+TARGET = ROOT / "sgdisc" / "data" / "fit" / "model_discrepancy.json"
+PARAMS = ("log_mdot", "r_out_au")
+
+
+def residuals(row: dict, name: str) -> tuple[float, float]:
+    """(r, s) of one fit: fit - truth and the loop's own error without a model term (log Mdot in
+    dex; R_out as a fraction of the truth)."""
+    e = row["error_budget"][name]
+    s = math.sqrt(e["statistical"] ** 2 + e["monte_carlo"] ** 2 + e["loop"] ** 2)
+    if name == "r_out_au":
+        r0 = row["truth"]["r_out_au"]
+        return row["params"]["r_out_au"] / r0 - 1.0, s / r0
+    return row["params"]["log_mdot"] - row["truth"]["log_mdot"], s
+
+
+def sigma_model(pairs) -> float:
+    pairs = list(pairs)
+    if not pairs:
+        return float("nan")
+    return math.sqrt(max(0.0, sum(r * r - s * s for r, s in pairs) / len(pairs)))
+
+
+def calibrate(rows: list) -> dict:
+    own = [r for r in rows if r["preset"] == r["truth_preset"] and r.get("error_budget")]
+    out = {"sigma": {}, "datasets": [], "leave_one_out": {}, "n": len(own)}
+    for name in PARAMS:
+        pairs = [residuals(r, name) for r in own]
+        out["sigma"][name] = sigma_model(pairs)
+        inside = 0
+        for i, (r, s) in enumerate(pairs):
+            sl = sigma_model(p for j, p in enumerate(pairs) if j != i) if len(pairs) > 1 else float("nan")
+            tot = math.sqrt(s * s + sl * sl) if math.isfinite(sl) else float("nan")
+            inside += int(abs(r) <= tot)
+            out["datasets"].append({"case": own[i]["case"], "preset": own[i]["preset"], "parameter": name,
+                                    "residual": r, "loop_sigma": s, "sigma_model_without_it": sl,
+                                    "z_leave_one_out": r / tot if tot > 0 else float("nan")})
+        out["leave_one_out"][name] = {"inside_1sigma": inside, "of": len(pairs)}
+    return out
+
+
+def build() -> dict:
+    rows = json.loads(FITS.read_text())
+    return {"made_by": "experiments/othercode_calibrate.py",
+            "source": "experiments/othercode_cli.json: `sgdisc fit --uv` with the Monte Carlo loop on "
+                      "tests/data/othercode (Hyperion 0.9.11 temperatures and images, CASA 6.7 simobserve)",
+            "units": {"log_mdot": "dex", "r_out_au": "fraction of R_out"},
+            "corrections": {"image": calibrate([r for r in rows if r.get("correction", "image") == "image"])}}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true")
+    a = ap.parse_args(argv)
+    doc = build()
+    c = doc["corrections"]["image"]
+    print(f"calibration set: {c['n']} fits of a preset to its own data")
+    print("case  preset     parameter   fit - truth   loop 1 sigma   sigma_model (without it)   z (leave one out)")
+    for d in c["datasets"]:
+        print(f"  {d['case']}   {d['preset']:9s}  {d['parameter']:9s}  {d['residual']:+10.4f}   {d['loop_sigma']:10.4f}"
+              f"     {d['sigma_model_without_it']:10.4f}                 {d['z_leave_one_out']:+6.2f}")
+    for n in PARAMS:
+        lo = c["leave_one_out"][n]
+        print(f"sigma_model({n}) = {c['sigma'][n]:.4f}; leave-one-out: {lo['inside_1sigma']} of {lo['of']} inside 1 sigma")
+    if a.check:
+        old = json.loads(TARGET.read_text())
+        same = json.dumps(old, sort_keys=True) == json.dumps(doc, sort_keys=True)
+        print("committed file matches" if same else "committed file DIFFERS")
+        return 0 if same else 1
+    TARGET.parent.mkdir(parents=True, exist_ok=True)
+    TARGET.write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"wrote {TARGET.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
