@@ -853,6 +853,14 @@ class FitProblem:
         jac, sky = jax.jacfwd(lambda t: (self.sky(t, m),) * 2, has_aux=True)(z)
         return self.loss.gauss_newton(sky, jnp.moveaxis(jac, -1, 0))
 
+    def with_model(self, model, init: Optional[dict] = None, free=None) -> "FitProblem":
+        """This problem (data, free parameters, specs, band cut, image noise power, uv loss) with
+        another model and starting point: the Monte Carlo loop's refits, the preset refit."""
+        kw = {"band_cut": self.loss.band_cut, "noise_power": self.loss.noise_power} if self.kind == "image" else \
+            {"uv_loss": self.uv_loss}
+        return FitProblem(model, self.data, free=self.free if free is None else tuple(free),
+                          init=self.init if init is None else init, specs=self.specs, **kw)
+
     def random_starts(self, key, n: int, spread: Optional[dict] = None) -> np.ndarray:
         """n starting points in z: the first is ``init``, the others drawn around it, uniformly within
         ``spread`` (physical units; a factor for the log-mapped parameters: DEFAULT_SPREAD), kept
@@ -876,6 +884,18 @@ class FitProblem:
                 row.append(s.to_z(x))
             z.append(np.array(row))
         return np.stack(z)
+
+
+def inside_bounds(values: dict, specs: dict, names, margin: float) -> dict:
+    """``values`` with each of ``names`` whose map is bounded (logit, log-logit) moved at least
+    ``margin`` x (hi - lo) inside its bounds, where its z is finite (a start on a bound is not)."""
+    out = dict(values)
+    for n in names:
+        s = specs[n]
+        if s.transform != "linear":
+            eps = margin * (s.hi - s.lo)
+            out[n] = min(max(out[n], s.lo + eps), s.hi - eps)
+    return out
 
 
 # ---------------------------------------------------------------------------- goodness of fit

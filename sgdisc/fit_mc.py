@@ -520,8 +520,8 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
     accretion_heating=False for star-heated data); fit_kwargs: for :func:`sgdisc.fit.fit`
     (solver, rtol, atol, max_steps, hessian; the refits use Gauss-Newton Laplace errors);
     initial: an already computed plain fit (FitResult at this m) to start from; make_problem:
-    callable(model, init) -> FitProblem for the refits (default: ``problem``'s data, free, specs,
-    band_cut and uv_loss with the corrected model; give it for an image noise_power);
+    callable(model, init) -> FitProblem for the refits (default: ``problem.with_model``, the same
+    data, loss and noise model with the corrected model);
     tol_log_mdot: the stopping rule's floor, |Delta log Mdot| < max(sigma_Laplace, tol_log_mdot)
     [dex] (the Laplace sigma omits the Monte Carlo noise of D, which moves Mdot too); refit_free:
     the parameters the refits free (default: problem.free; e.g. ("log_mdot", "r_out_au") holds PA
@@ -544,7 +544,6 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
     full_kwargs = dict(full_kwargs or {})
     k_fit, k_mc = jax.random.split(key)
     base = problem.model
-    data = problem.data
     free = tuple(refit_free) if refit_free is not None else problem.free
     if "log_mdot" not in free or any(n not in problem.free for n in free):
         raise ValueError(f"refit_free: must include log_mdot and be a subset of problem.free {problem.free}")
@@ -561,7 +560,7 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
     log(f"  outer 0 (thin): log Mdot {hist[0].params['log_mdot']:.4f} +- {hist[0].errors.get('log_mdot', 0):.4f}, "
         f"R_out {hist[0].params['r_out_au']:.2f}, chi2/dof {hist[0].chi2_reduced:.4f} ({hist[0].fit_seconds:.0f} s)")
     converged, stop = False, f"n_outer = {n_outer} corrections made"
-    prog, arrs, full, corr = None, None, None, None
+    prog, arrs, dn = None, None, None
     for k in range(1, n_outer + 1):
         pk = {n: jnp.asarray(v, jnp.float64) for n, v in res.best.params.items()}
         kk = jax.random.fold_in(k_mc, k)
@@ -595,32 +594,21 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
             corr = DiscFrameCorrection(D, float(full.pixel_arcsec), fixed)
             model_k = dataclasses.replace(model_k, sky_correction=corr)
             arrs["D"], arrs["fixed"] = jnp.asarray(D), jnp.asarray(fixed)
-        init = {**problem.init, **{n: float(res.best.params[n]) for n in problem.free}}
-        # keep the start strictly inside the bounds of the bounded maps
-        for n in free:
-            s = specs[n]
-            if s.transform != "linear":
-                eps = 1e-9 * (s.hi - s.lo)
-                init[n] = min(max(init[n], s.lo + eps), s.hi - eps)
+        init = _fit.inside_bounds({**problem.init, **{n: float(res.best.params[n]) for n in problem.free}}, specs,
+                                  free, 1e-9)
         if prog is None:  # the template of the shared program (its init holds the parameters not refitted)
-            if make_problem is not None:
-                prob = make_problem(model_k, init)
-            else:
-                kw = {"band_cut": problem.loss.band_cut} if problem.kind == "image" else {}
-                if problem.kind == "uv" and getattr(problem, "uv_loss", None):
-                    kw["uv_loss"] = problem.uv_loss
-                prob = _fit.FitProblem(model_k, data, free=free, init=init, specs=specs, **kw)
+            prob = make_problem(model_k, init) if make_problem is not None else \
+                problem.with_model(model_k, init, free)
             prog = _RefitProgram(prob, solver, rtol, atol, max_steps)
         z0 = np.array([prob.specs[n].to_z(init[n]) for n in prob.free])
         t2 = time.perf_counter()
         res, c_start, dec_start = _refit(prog, int(m), z0, arrs, solver, rtol, atol, max_steps)
         t_fit = time.perf_counter() - t2
-        mc_chi2 = float("nan")
-        if full.noise is not None and corr is not None:
+        mc_chi2, dn = float("nan"), None
+        if full.noise is not None and corr is not None:  # D's MC noise on the model grid, at the refit's optimum
             pb = {n: jnp.asarray(v, jnp.float64) for n, v in res.best.params.items()}
-            dn = [DiscFrameCorrection(np.asarray(d, float), corr.pixel_arcsec).sky(base.grid, pb, base.distance_pc,
-                                                                                   *base.centre_offset_arcsec)
-                  for d in full.noise]
+            dn = [np.asarray(DiscFrameCorrection(np.asarray(d, float), corr.pixel_arcsec).sky(
+                base.grid, pb, base.distance_pc, *base.centre_offset_arcsec)) for d in full.noise]
             mc_chi2 = _mc_noise_chi2(prob, dn)
         h = _record(k, res, hist[-1], full.n_packets, full.info.get("flux_jy", float(np.sum(full.image))),
                     0.0 if corr is None else corr.flux_jy, mc_chi2, t_full, t_fit,
@@ -651,10 +639,5 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
             stop = (f"outer {k}: log Mdot moved {h.dlog_mdot:+.4f} dex < max(1 sigma, tol_log_mdot = "
                     f"{float(tol_log_mdot):g})")
             break
-    mc_cov = None
-    if full is not None and full.noise is not None and corr is not None:
-        pb = {n: jnp.asarray(v, jnp.float64) for n, v in res.best.params.items()}
-        dn = [np.asarray(DiscFrameCorrection(np.asarray(d, float), corr.pixel_arcsec).sky(
-            base.grid, pb, base.distance_pc, *base.centre_offset_arcsec)) for d in full.noise]
-        mc_cov = _mc_parameter_covariance(prog, arrs, res.best.best.z, m, dn)
+    mc_cov = None if dn is None else _mc_parameter_covariance(prog, arrs, res.best.best.z, m, dn)
     return MCLoopResult(tuple(hist), res, prob, converged, correction, mc_cov, stop)

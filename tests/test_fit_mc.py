@@ -348,3 +348,79 @@ def test_cli_monte_carlo_options_name_their_key():
                       "fit.mc_accretion_heating")):
         with pytest.raises(ValueError, match=rf"^{key}:"):
             _fit_options(bad, cfg)
+
+
+@pytest.mark.extended  # the whole command with the loop (~2 min of compilation); CI runs it after the default tier
+def test_cli_runs_the_loop_and_reports_its_budget(tmp_path, monkeypatch, capsys):
+    """`sgdisc fit` with `[fit] temperature = "monte-carlo"` and `preset_systematic = true` on a
+    beam-mode image of the thin model, the full model replaced by the thin model itself plus a
+    fixed Monte Carlo-like noise (4 part deviations): D is zero, so the loop must stop converged
+    after one iteration within 1 sigma of the thin fit; fit.json must hold the loop's history,
+    a Monte Carlo term > 0 from the part deviations, the calibrated model term, the thin fit
+    beside the loop's and the other preset's shift; the summary line must give the budget."""
+    import json
+
+    from sgdisc import cli
+    from sgdisc.observe import Scene, SkyModel, observe, write_observation
+
+    truth = {"log_mdot": -7.0, "r_out_au": 30.0, "incl_deg": 35.0, "pa_deg": 60.0}
+    n, pix = 40, 0.025
+    mdl = fit.ThinDiscModel(grid=thin.PixelGrid(npix=n, pixel_arcsec=pix), freq_ghz=FREQ, distance_pc=100.0,
+                            n_radii=96)
+    p = {k: jnp.asarray(v) for k, v in {**fit.DEFAULT_INIT, **truth}.items()}
+    sky = np.asarray(jax.jit(lambda q: mdl.sky(q, 4.0))(p))
+    scene = Scene(freq_ghz=FREQ, array="C40-5", time_s=300.0, pwv_mm=1.262, beam=(0.1, 0.08, 20.0))
+    write_observation(tmp_path / "obs.fits", observe(SkyModel(sky, pix, FREQ), scene, jax.random.PRNGKey(3),
+                                                     mode="beam"))
+    rng = np.random.default_rng(2)
+    calls = []
+
+    def full_is_thin(model, q, m, *, key, n_packets, oversample, want_t_table, **kw):
+        calls.append(n_packets)
+        img = fit_mc.thin_reference_image(model, q, m, oversample)
+        noise = 1e-3 * img.max() * rng.standard_normal((4,) + img.shape)
+        return fit_mc.FullImage(img, model.grid.pixel_arcsec / oversample, noise - noise.mean(0), None, n_packets,
+                                (1, 1, 1), 0.0, 0.0, {"flux_jy": float(img.sum())})
+
+    monkeypatch.setattr(fit_mc, "full_model_image", full_is_thin)
+    (tmp_path / "scene.toml").write_text("""
+[star]
+mass_msun = 1.0
+[disc]
+mdot_msun_yr = 6e-8
+r_out_au = 34.0
+[spiral]
+m = 4
+[scene]
+freq_ghz = [345.0]
+distance_pc = 100.0
+inclination_deg = 30.0
+pa_deg = 50.0
+[fit]
+free = ["log_mdot", "r_out_au", "incl_deg", "pa_deg"]
+n_starts = 1
+max_steps = 60
+r_out_max_au = 60.0
+star = false
+n_radii = 96
+temperature = "monte-carlo"
+mc_packets = 5000
+mc_outer = 3
+preset_systematic = true
+""")
+    argv = ["fit", str(tmp_path / "obs.fits"), "--config", str(tmp_path / "scene.toml"), "--out", str(tmp_path / "f")]
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out
+    s = json.loads((tmp_path / "f" / "fit.json").read_text())
+    loop = s["mc_loop"]
+    assert calls == [5000] and loop["converged"] and len(loop["history"]) == 2
+    # D = 0; only the fixed resampling term (the fine reference sampled on the model's sub-samples)
+    # moves the refit, by less than its 1 sigma (measured 0.0016 dex)
+    assert abs(s["best"]["params"]["log_mdot"] - s["thin_best"]["params"]["log_mdot"]) < s["best"]["errors"]["log_mdot"]
+    b = loop["error_budget"]["log_mdot"]
+    assert b["monte_carlo"] > 0 and b["model"] == pytest.approx(fit_mc.model_discrepancy("physical")["sigma"]["log_mdot"])
+    assert b["total"] >= max(b["statistical"], b["monte_carlo"], b["model"])
+    assert s["preset_systematic"]["other_preset"] == "hall2016" and "log_mdot" in s["preset_systematic"]["shift"]
+    assert "Monte Carlo loop (converged" in out and "preset systematic" in out
+    for f in ("model.fits", "residual.fits", "corner.png"):
+        assert (tmp_path / "f" / f).is_file()

@@ -189,11 +189,7 @@ def build_problem(cfg: dict, opts: dict, data, image_data=None):
     full = {**fit.DEFAULT_SPECS}
     for k, v in specs.items():
         full[k] = full[k].replace(**v)
-    for k in opts["free"]:  # starting values strictly inside bounded ranges
-        s = full[k]
-        if s.transform != "linear":
-            eps = 0.01 * (s.hi - s.lo)
-            init[k] = min(max(init[k], s.lo + eps), s.hi - eps)
+    init = fit.inside_bounds(init, full, opts["free"], 0.01)  # starting values strictly inside bounded ranges
     noise_power = None
     if isinstance(data, fit.ImageData):
         how = opts["image_noise"]
@@ -207,16 +203,6 @@ def build_problem(cfg: dict, opts: dict, data, image_data=None):
                           noise_power=noise_power, uv_loss=opts.get("uv_loss", "auto"))
 
 
-def same_loss_problem(prob, model, init):
-    """A FitProblem like ``prob`` (data, free, specs, band cut, image noise power, uv loss) with
-    another model and starting point: the Monte Carlo loop's refits and the preset refit."""
-    from .. import fit
-
-    kw = {"band_cut": prob.loss.band_cut, "noise_power": prob.loss.noise_power} if prob.kind == "image" else \
-        {"uv_loss": prob.uv_loss}
-    return fit.FitProblem(model, prob.data, free=prob.free, init=init, specs=prob.specs, **kw)
-
-
 def monte_carlo_loop(prob, res, opts, log):
     """The Monte Carlo outer loop (sgdisc.fit_mc) at the thin fit's best m, started from it."""
     import jax
@@ -226,10 +212,9 @@ def monte_carlo_loop(prob, res, opts, log):
     m = int(res.best.m)
     log(f"  Monte Carlo outer loop at m = {m}: {opts['mc_correction']} correction, {opts['mc_packets']} packets, "
         f"at most {opts['mc_outer']} iterations, stop below {opts['mc_tol_log_mdot']:g} dex")
-    one_m = _only_best(res)
     return fit_mc.fit_with_mc_correction(
         prob, m, key=jax.random.PRNGKey(opts["seed"] + 1), n_outer=opts["mc_outer"], correction=opts["mc_correction"],
-        n_packets=opts["mc_packets"], initial=one_m, make_problem=lambda model, init: same_loss_problem(prob, model, init),
+        n_packets=opts["mc_packets"], initial=_only_best(res),
         full_kwargs={"accretion_heating": opts["mc_accretion_heating"]}, tol_log_mdot=opts["mc_tol_log_mdot"],
         fit_kwargs={"solver": opts["solver"], "max_steps": opts["max_steps"]}, log=log)
 
@@ -251,13 +236,9 @@ def preset_shift(prob, best_params: dict, m: int, opts, log) -> dict:
 
     other = {"physical": "hall2016", "hall2016": "physical"}[prob.model.preset]
     model = dataclasses.replace(prob.model, preset=other, sky_correction=None)
-    init = {**prob.init, **{n: float(best_params[n]) for n in prob.free}}
-    for n in prob.free:  # strictly inside the bounded maps
-        s = prob.specs[n]
-        if s.transform != "linear":
-            eps = 1e-6 * (s.hi - s.lo)
-            init[n] = min(max(init[n], s.lo + eps), s.hi - eps)
-    q = same_loss_problem(prob, model, init)
+    init = fit.inside_bounds({**prob.init, **{n: float(best_params[n]) for n in prob.free}}, prob.specs, prob.free,
+                             1e-6)
+    q = prob.with_model(model, init)
     r = fit.fit(q, m_values=(int(m),), n_starts=1, key=jax.random.PRNGKey(opts["seed"] + 2), solver=opts["solver"],
                 max_steps=opts["max_steps"])
     shift = {n: float(r.best.params[n]) - float(best_params[n]) for n in prob.free}
