@@ -197,11 +197,13 @@ def main():
     ap.add_argument("--rms", type=float, default=1e-4)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--quick", action="store_true", help="2 datasets in one chunk, nothing written (a cost estimate)")
-    ap.add_argument("--out", default=str(ROOT / "figures" / "fit_coverage_nuts.png"))
+    ap.add_argument("--out", default=None, help="figure (default figures/fit_coverage_nuts.png, _seed<N> for seed N > 0)")
     ap.add_argument("--json", default=str(ROOT / "experiments" / "fit_coverage.json"))
     args = ap.parse_args()
     if args.quick:
         args.n, args.chunk = 2, 2
+    if args.out is None:
+        args.out = str(ROOT / "figures" / ("fit_coverage_nuts.png" if args.seed == 0 else f"fit_coverage_nuts_seed{args.seed}.png"))
     prob, z_true, draw, peak = make_problem(npix=args.npix, pix=args.pix, n_sub=args.n_sub, n_radii=args.n_radii,
                                             rms=args.rms)
     print(f"problem: {args.npix}^2 px of {args.pix}\", n_sub {args.n_sub}, {args.n_radii} radii, rms {args.rms:g} "
@@ -220,11 +222,12 @@ def main():
     figure(s, args.out)
     path = pathlib.Path(args.json)
     doc = json.loads(path.read_text()) if path.exists() else {}
-    doc["nuts_coverage"] = {"args": vars(args), "peak_snr": peak / args.rms, "n_data": prob.n_data, "summary": s,
+    key = "nuts_coverage" if args.seed == 0 else f"nuts_coverage_seed{args.seed}"  # another draw of 50 datasets
+    doc[key] = {"args": vars(args), "peak_snr": peak / args.rms, "n_data": prob.n_data, "summary": s,
                             "rows": rows, "timing": timing, "load_average": load,
                             "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "jax": jax.__version__}}
     path.write_text(json.dumps(doc, indent=1, default=float))
-    print(f"wrote {args.out}, {path} (key nuts_coverage)")
+    print(f"wrote {args.out}, {path} (key {key})")
 
 
 if __name__ == "__main__":

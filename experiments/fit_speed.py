@@ -20,7 +20,7 @@ grids of pixel lambda/(K B_max) and n_sub sub-samples per side, against the defa
 --cli: `sgdisc fit --uv` on A8 with a one-start scene (written to $OTHERCODE_WORK/case_A8), cold
 (an empty compilation cache) and warm (the same cache again). Every time is printed with the
 machine's 1-min load average (2 shared cores). Writes figures/fit_speed.png and
-experiments/fit_speed.json (the sets run now replace their old rows).
+experiments/fit_speed.json (the (set, loss) pairs run now replace their old rows).
 
     python3 experiments/fit_speed.py [--sets A A6 A8] [--losses direct gridded] [--profile]
                                      [--grid-check A8] [--grid-flux C] [--cli]
@@ -367,7 +367,8 @@ def main(argv=None):
         kinds = a.losses or (("gridded",) if s == "A8" else ("direct", "gridded"))
         rows += measure(s, dataset(s), truth, profile=a.profile, kinds=kinds)
     res = dict(old)
-    res["timings"] = [r for r in old.get("timings", []) if r["set"] not in a.sets] + rows
+    ran = {(r["set"], r["loss"]) for r in rows}  # rows of the (set, loss) pairs run now replace their old ones
+    res["timings"] = [r for r in old.get("timings", []) if (r["set"], r["loss"]) not in ran] + rows
     for s in a.grid_check:
         d = dataset(s)
         ref = next((r for r in res["timings"] if r["set"] == s and r["loss"] == "gridded"), None)

@@ -79,7 +79,8 @@ def build() -> dict:
             "source": "experiments/othercode_cli.json: `sgdisc fit --uv` with the Monte Carlo loop on "
                       "tests/data/othercode (Hyperion 0.9.11 temperatures and images, CASA 6.7 simobserve)",
             "units": {"log_mdot": "dex", "r_out_au": "fraction of R_out"},
-            "corrections": {"image": calibrate([r for r in rows if r.get("correction", "image") == "image"])}}
+            "corrections": {"image": calibrate([r for r in rows if r.get("correction", "image") == "image"
+                                                and r.get("n_sub", 3) == 3])}}  # the command's defaults
 
 
 def main(argv=None) -> int:

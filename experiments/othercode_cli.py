@@ -4,11 +4,12 @@ case (the truth's star, distance, frequency and m; the start 0.5 dex and 30 % of
 experiments/othercode_fit.py), `[fit] temperature = "monte-carlo"` (the Monte Carlo outer loop,
 sgdisc.fit_mc) and `preset_systematic = true`. Each command runs in its own process with a fresh
 compilation cache (cold); its wall time, CPU time (user + system) and peak memory (the child's max
-RSS) are recorded with the 1-min load average. Prints a table, writes experiments/othercode_cli.json (rows merged by case and
-preset) and figures/othercode_cli.png.
+RSS) are recorded with the 1-min load average. Prints a table, writes experiments/othercode_cli.json (rows merged by case,
+preset, correction and n_sub) and figures/othercode_cli.png.
 
     python3 experiments/othercode_cli.py [--cases C D A] [--presets physical hall2016]
                                          [--packets 100000] [--outer 4] [--starts 2] [--warm]
+                                         [--correction image] [--n-sub 3]
 
 --warm: reuse one compilation cache across the commands (the second call of a shape is warm).
 """
@@ -33,7 +34,8 @@ WRAP = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); u =
         "print('MAXRSS_KB', u.ru_maxrss, 'CPU_S', u.ru_utime + u.ru_stime, flush=True); sys.exit(r.returncode)")
 
 
-def scene_toml(truth: dict, preset: str, packets: int, outer: int, starts: int) -> str:
+def scene_toml(truth: dict, preset: str, packets: int, outer: int, starts: int, correction: str = "image",
+               n_sub: int = 3) -> str:
     """The scene a user would write for this observation: the truth's fixed parameters, a start
     0.5 dex and 30 % off, face-on (PA sets the spiral phase), the Monte Carlo loop on."""
     st = truth["star"]
@@ -68,14 +70,17 @@ temperature = "monte-carlo"
 mc_packets = {packets}
 mc_outer = {outer}
 mc_accretion_heating = {acc}
+mc_correction = "{correction}"
+n_sub = {int(n_sub)}
 preset_systematic = true
 """
 
 
-def run_one(case: str, preset: str, packets: int, outer: int, starts: int, cache: str) -> dict:
+def run_one(case: str, preset: str, packets: int, outer: int, starts: int, cache: str, correction: str = "image",
+            n_sub: int = 3) -> dict:
     truth = json.loads((DATA / f"case_{case}" / "truth.json").read_text())
     work = pathlib.Path(tempfile.mkdtemp(prefix=f"oc_cli_{case}_{preset}_"))
-    (work / "scene.toml").write_text(scene_toml(truth, preset, packets, outer, starts))
+    (work / "scene.toml").write_text(scene_toml(truth, preset, packets, outer, starts, correction, n_sub))
     argv = ["sgdisc", "fit", "--uv", str(DATA / f"case_{case}" / "vis.uvfits"), "--config", str(work / "scene.toml"),
             "--out", str(work / "fit")]
     env = {**os.environ, "SGDISC_JAX_CACHE": cache}
@@ -96,7 +101,7 @@ def run_one(case: str, preset: str, packets: int, outer: int, starts: int, cache
     loop = s.get("mc_loop", {})
     eb = loop.get("error_budget", {})
     ps = s.get("preset_systematic", {})
-    return dict(case=case, preset=preset, truth_preset=truth.get("preset", "physical"), packets=packets, outer=outer,
+    return dict(case=case, preset=preset, truth_preset=truth.get("preset", "physical"), correction=correction, n_sub=n_sub, packets=packets, outer=outer,
                 starts=starts, wall_s=wall, cpu_s=cpu, peak_rss_gb=maxrss / 2**20, load_start=load0, load_end=load1,
                 n_vis=s["inputs"]["n_data"] // 2, truth={"log_mdot": lm0, "r_out_au": r0},
                 thin={"dlog_mdot": s["thin_best"]["params"]["log_mdot"] - lm0,
@@ -150,7 +155,9 @@ def plot(rows, path):
                    va="bottom", fontsize=7)
     for a in ax:
         a.set_xticks(range(len(rows)))
-        a.set_xticklabels([f"{r['case']}\n{r['preset']}" for r in rows], fontsize=8)
+        a.set_xticklabels([f"{r['case']}\n{r['preset']}" + ("" if r.get("correction", "image") == "image" else
+                                                            f"\n{r['correction']}") + ("" if r.get("n_sub", 3) == 3 else f"\nn_sub {r['n_sub']}")
+                           for r in rows], fontsize=8)
     ax[0].axhspan(-0.15, 0.15, color="g", alpha=0.15)
     ax[0].axhline(0, color="k", lw=0.8)
     ax[0].set_ylabel("log Ṁ: fit − truth [dex]")
@@ -171,20 +178,24 @@ def main(argv=None):
     ap.add_argument("--outer", type=int, default=4)
     ap.add_argument("--starts", type=int, default=2)
     ap.add_argument("--warm", action="store_true", help="one compilation cache for all commands")
+    ap.add_argument("--correction", default="image", choices=["image", "t_table", "both"], help="[fit] mc_correction")
+    ap.add_argument("--n-sub", type=int, default=3, help="[fit] n_sub: sub-samples per model pixel and side")
     a = ap.parse_args(argv)
     shared = tempfile.mkdtemp(prefix="oc_cli_cache_")
     rows = []
     for case in a.cases:
         for preset in a.presets:
             cache = shared if a.warm else tempfile.mkdtemp(prefix="oc_cli_cache_")
-            print(f"== case {case}, preset {preset}", flush=True)
-            r = run_one(case, preset, a.packets, a.outer, a.starts, cache)
+            print(f"== case {case}, preset {preset}, correction {a.correction}", flush=True)
+            r = run_one(case, preset, a.packets, a.outer, a.starts, cache, a.correction, a.n_sub)
             rows.append(r)
             print_rows([r])
             old = json.loads(OUT.read_text()) if OUT.exists() else []
-            keys = {(x["case"], x["preset"]) for x in rows}
-            merged = sorted([x for x in old if (x["case"], x["preset"]) not in keys] + rows,
-                            key=lambda x: (x["case"], x["preset"]))
+            def key(x):
+                return x["case"], x["preset"], x.get("correction", "image"), x.get("n_sub", 3)
+
+            keys = {key(x) for x in rows}
+            merged = sorted([x for x in old if key(x) not in keys] + rows, key=key)
             OUT.write_text(json.dumps(merged, indent=1, default=float))
             plot(merged, ROOT / "figures" / "othercode_cli.png")
     print_rows(rows)

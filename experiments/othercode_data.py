@@ -61,7 +61,7 @@ CASES = {
               n_ray=20_000_000, n_iter=5),  # map-source packets random-walk out of tau ~ 1e4: 1.5e3 packets/s
     # A smaller, fainter disc (fewer visibilities: the CI case).
     "C": dict(mdot_msun_yr=1e-7, r_out_au=60.0, m=6, heating="star", freq_ghz=345.0, array="alma.cycle4.4.cfg",
-              time_s=1200.0, integration_s=60.0, dpc=140.0, n_photons=1_000_000, n_ray=10_000_000),
+              time_s=1200.0, integration_s=60.0, dpc=140.0, n_photons=4_000_000, n_iter=6, n_ray=10_000_000),
     # Case C's scene with the density of the other preset (hall2016: the published code's cooling,
     # EOS and alpha floor), so that each preset has a case whose truth it is.
     "D": dict(mdot_msun_yr=1e-7, r_out_au=60.0, m=6, heating="star", freq_ghz=345.0, array="alma.cycle4.4.cfg",

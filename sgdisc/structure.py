@@ -102,8 +102,10 @@ def arms_from_mass(q) -> int:
 
 # ------------------------------------------------------------------------------ kernels
 def spiral_phase(R, a, b):
-    """Logarithmic spiral theta_sp(R) = ln(R/a)/b [rad] (Hall et al. 2016 Eq. 9)."""
-    return jnp.log(R / a) / b
+    """Logarithmic spiral theta_sp(R) = ln(R/a)/b [rad] (Hall et al. 2016 Eq. 9). R/a is floored at
+    1e-300: at R = 0 (a sample at the disc centre, where Sigma = 0) the phase stays finite, so
+    Sigma = 0 x (1 + A cos(...)) is 0, not NaN, and no NaN reaches a gradient."""
+    return jnp.log(jnp.maximum(R / a, 1e-300)) / b
 
 
 def spiral_pattern(R, phi, spiral: SpiralParams):
@@ -127,27 +129,58 @@ def sech2_cell_average(z0, z1, h):
     return 2.0 * e / den / d
 
 
-def profile_at(profile: DiscProfile, R):
+PROFILE_LOG_FIELDS = ("sigma", "cs", "h_sg", "omega")  # positive, power-law-like: log-log interpolation
+PROFILE_LIN_FIELDS = ("alpha_grav", "beta", "mu")  # may be 0 (alpha_grav, beta): linear in ln R
+
+
+def interp_columns(x, xp, table):
+    """``jnp.interp(x, xp, table[:, j])`` for every column j of ``table`` (n, k) at once: shape
+    x.shape + (k,), the same arithmetic (end values beyond xp). One index search and one row gather
+    serve all columns, so reverse mode does one scatter-add of k-wide rows instead of one
+    scatter per column (and per abscissa): the cost of the thin image's gradient (issue 16)."""
+    n = xp.shape[0]
+    i = jnp.clip(jnp.searchsorted(xp, x, side="right"), 1, n - 1)
+    x0 = xp[i - 1]
+    dx = xp[i] - x0
+    f0 = table[i - 1]
+    df = table[i] - f0
+    dx0 = jnp.abs(dx) <= np.spacing(np.finfo(np.float64).eps)  # jnp.interp's guard against dx = 0
+    f = jnp.where(dx0[..., None], f0, f0 + ((x - x0) / jnp.where(dx0, 1.0, dx))[..., None] * df)
+    f = jnp.where((x < xp[0])[..., None], table[0], f)
+    return jnp.where((x > xp[-1])[..., None], table[-1], f)
+
+
+def profile_at(profile: DiscProfile, R, fields: tuple = PROFILE_LOG_FIELDS + PROFILE_LIN_FIELDS, extra=None):
     """The 1D profile interpolated at cylindrical radii R [cm] (sigma, cs, h_sg, omega: linear in
     ln-ln, exact for power laws; alpha_grav, beta, mu: linear in ln R).
 
-    Returns a dict of sigma, cs, h_sg, omega, alpha_grav, beta, mu; sigma = 0 outside
-    [r_0, r_-1] of the profile and wherever the profile has Sigma = 0 (truncated)."""
+    Returns a dict of the requested ``fields`` (default all seven) and ``valid``; sigma = 0 outside
+    [r_0, r_-1] of the profile and wherever the profile has Sigma = 0 (truncated). ``extra``: a
+    dict of other node values (n_r,) on the profile's radii, interpolated linearly in ln R in the
+    same pass (returned under their names; e.g. the temperature model's columns). All columns
+    share one index search (:func:`interp_columns`)."""
+    unknown = set(fields) - set(PROFILE_LOG_FIELDS + PROFILE_LIN_FIELDS)
+    if unknown:
+        raise ValueError(f"profile_at: unknown fields {sorted(unknown)}")
+    if extra and set(extra) & set(fields + ("valid",)):
+        raise ValueError(f"profile_at: extra columns {sorted(set(extra) & set(fields + ('valid',)))} shadow a field")
     lnr = jnp.log(profile.r)
     lnR = jnp.log(jnp.maximum(R, 1e-300))
     inside = (R >= profile.r[0]) & (R <= profile.r[-1])
-    out = {}
-    for f in ("sigma", "cs", "h_sg", "omega"):  # positive, power-law-like: log-log interpolation
-        v = getattr(profile, f)
-        pos = v > 0
-        out[f] = jnp.exp(jnp.interp(lnR, lnr, jnp.log(jnp.where(pos, v, 1.0))))
-    for f in ("alpha_grav", "beta", "mu"):  # may be 0 (alpha_grav, beta): linear in ln R
-        out[f] = jnp.interp(lnR, lnr, getattr(profile, f))
     # the disc ends at the last radius with Sigma > 0: only intervals between two healthy profile
-    # points count (no linear ramp of Sigma into the truncated zone)
-    healthy = ((profile.sigma > 0) & (profile.h_sg > 0)).astype(lnr.dtype)
-    ok = inside & (jnp.interp(lnR, lnr, healthy) > 1.0 - 1e-9)
-    out["sigma"] = jnp.where(ok, out["sigma"], 0.0)
+    # points count (no linear ramp of Sigma into the truncated zone); column 0
+    cols = [((profile.sigma > 0) & (profile.h_sg > 0)).astype(lnr.dtype)]
+    for f in fields:
+        v = getattr(profile, f)
+        cols.append(jnp.log(jnp.where(v > 0, v, 1.0)) if f in PROFILE_LOG_FIELDS else v)
+    extra = dict(extra or {})
+    cols += [jnp.asarray(v, lnr.dtype) for v in extra.values()]
+    V = interp_columns(lnR, lnr, jnp.stack(cols, axis=-1))
+    ok = inside & (V[..., 0] > 1.0 - 1e-9)
+    names = list(fields) + list(extra)
+    out = {k: (jnp.exp(V[..., 1 + j]) if k in PROFILE_LOG_FIELDS else V[..., 1 + j]) for j, k in enumerate(names)}
+    if "sigma" in out:
+        out["sigma"] = jnp.where(ok, out["sigma"], 0.0)
     out["valid"] = ok
     return out
 
@@ -171,10 +204,11 @@ def spiral_amplitude_at(local, spiral: SpiralParams):
     return jnp.minimum(raw, 1.0), clipped
 
 
-def surface_density(profile: DiscProfile, R, phi, spiral: SpiralParams):
+def surface_density(profile: DiscProfile, R, phi, spiral: SpiralParams, local=None):
     """Sigma(R, phi) = Sigma(R) [1 + A(R) cos(m (theta_sp - phi))] [g cm^-2] (Hall et al. 2016 Eq. 10,
-    sign chosen so the maxima lie on theta_sp)."""
-    loc = profile_at(profile, R)
+    sign chosen so the maxima lie on theta_sp). ``local``: ``profile_at(profile, R)`` if already
+    computed (it needs sigma, alpha_grav, beta)."""
+    loc = profile_at(profile, R, ("sigma", "alpha_grav", "beta")) if local is None else local
     A, _ = spiral_amplitude_at(loc, spiral)
     return loc["sigma"] * (1.0 + A * spiral_pattern(R, phi, spiral))
 

@@ -383,27 +383,9 @@ def test_cli_runs_the_loop_and_reports_its_budget(tmp_path, monkeypatch, capsys)
                                 (1, 1, 1), 0.0, 0.0, {"flux_jy": float(img.sum())})
 
     monkeypatch.setattr(fit_mc, "full_model_image", full_is_thin)
-    (tmp_path / "scene.toml").write_text("""
-[star]
-mass_msun = 1.0
-[disc]
-mdot_msun_yr = 6e-8
-r_out_au = 34.0
-[spiral]
-m = 4
-[scene]
-freq_ghz = [345.0]
-distance_pc = 100.0
-inclination_deg = 30.0
-pa_deg = 50.0
-[fit]
-free = ["log_mdot", "r_out_au", "incl_deg", "pa_deg"]
-n_starts = 1
-max_steps = 60
-r_out_max_au = 60.0
-star = false
-n_radii = 96
-temperature = "monte-carlo"
+    from test_fit import CLI_TOML  # the beam-mode CLI scene of tests/test_fit.py, with the loop on
+
+    (tmp_path / "scene.toml").write_text(CLI_TOML.replace("n_radii = 128", "n_radii = 96") + """temperature = "monte-carlo"
 mc_packets = 5000
 mc_outer = 3
 preset_systematic = true

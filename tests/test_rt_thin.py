@@ -129,3 +129,41 @@ def test_gradients_match_finite_differences():
         e[k] = h[k]
         fd = (float(stat(theta + e)) - float(stat(theta - e))) / (2 * h[k])
         assert g[k] == pytest.approx(fd, rel=2e-3, abs=1e-9 * abs(float(stat(theta)))), k
+
+
+def test_one_pass_intensity_is_the_per_sample_definition():
+    # thin_disc_intensity interpolates the density's and the temperature model's node values in one
+    # pass (structure.profile_at with the temperature's columns as extra columns; issue 16: the
+    # fit's reverse mode). It must stay the same model as the per-sample definitions it replaces,
+    # surface_density x midplane_planck (semi_analytic_midplane with the star's grazing angle): the
+    # same interpolations and arithmetic, so they agree to rounding (1e-12), values and gradients,
+    # including samples inside r_in (R = 0 at a centre) and beyond the disc.
+    prof = sgdisc.solve_disc(1e-7, 40.0)
+    spiral = structure.make_spiral_params(m=4)
+    star = rt.Star(2.325 * const.R_SUN, 4350.0, const.M_SUN)
+    nu = jnp.array([220e9, 345e9])
+    kappa = jnp.array([1.5, 3.0])
+    x = jnp.linspace(-70.0, 70.0, 41) * const.AU
+    X, Y = jnp.meshgrid(x, x)
+    R, phi = jnp.hypot(X, Y), jnp.mod(jnp.arctan2(Y, X), 2 * jnp.pi)
+
+    def per_sample(p, t_irr, cos_i):
+        sig = structure.surface_density(p, R, phi, spiral)
+        B = thin.midplane_planck(p, R, nu[:, None, None], t_irr=t_irr, star=star)
+        return jnp.where(sig[None] > 0, thin.formal_solution(B, kappa[:, None, None] * 0.01 * sig[None] / cos_i), 0.0)
+
+    def one_pass(p, t_irr, cos_i):
+        return thin.thin_disc_intensity(p, spiral, nu, R, phi, kappa, t_irr=t_irr, star=star, cos_i=cos_i)
+
+    for t_irr in (0.0, 30.0):
+        a, b = per_sample(prof, t_irr, 0.8), one_pass(prof, t_irr, 0.8)
+        assert float(jnp.max(a)) > 0 and int(jnp.sum(a[0] > 0)) > 300
+        np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12 * float(jnp.max(a)))
+    # gradients with respect to the profile (all its fields) and the viewing geometry
+    ga = jax.grad(lambda p, c: jnp.sum(per_sample(p, 10.0, c)), argnums=(0, 1), allow_int=True)(prof, 0.8)
+    gb = jax.grad(lambda p, c: jnp.sum(one_pass(p, 10.0, c)), argnums=(0, 1), allow_int=True)(prof, 0.8)
+    for u, v in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
+        if u.dtype == jax.dtypes.float0:
+            continue
+        assert bool(jnp.all(jnp.isfinite(v)))
+        np.testing.assert_allclose(np.asarray(v), np.asarray(u), rtol=1e-9, atol=1e-9 * float(jnp.max(jnp.abs(u)) + 1e-300))

@@ -307,3 +307,36 @@ def test_real_profile_mass_conservation():
     assert abs(m.info["mass_gas_rel_error"]) < 1e-3
     assert float(np.sum(m.grid.mass(m.rho_dust))) / m.info["mass_gas"] == pytest.approx(0.01, rel=1e-12)
     assert dataclasses.is_dataclass(m)
+
+
+def test_interp_columns_is_jnp_interp_per_column():
+    # profile_at's one-pass interpolation (issue 16): the same arithmetic as jnp.interp for each
+    # column, end values beyond the nodes, and the same derivatives (values to rounding)
+    xp = jnp.log(jnp.geomspace(1.0, 80.0, 37))
+    table = jnp.stack([jnp.sin(3 * xp), xp**2, jnp.where(xp > 2.0, 0.0, 1.0)], axis=-1)
+    x = jnp.concatenate([jnp.linspace(-1.0, 5.0, 301), xp, jnp.array([-jnp.inf, xp[0], xp[-1]])])
+    got = S.interp_columns(x, xp, table)
+    want = jnp.stack([jnp.interp(x, xp, table[:, j]) for j in range(3)], axis=-1)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-15, atol=1e-15)  # 1-2 ulp: fusion order
+    xi = x[:301]
+    ga = jax.grad(lambda t, u: jnp.sum(jnp.sin(S.interp_columns(u, xp, t))), argnums=(0, 1))(table, xi)
+    gb = jax.grad(lambda t, u: jnp.sum(jnp.sin(jnp.stack([jnp.interp(u, xp, t[:, j]) for j in range(3)], -1))),
+                  argnums=(0, 1))(table, xi)
+    for u, v in zip(ga, gb):
+        np.testing.assert_allclose(np.asarray(u), np.asarray(v), rtol=1e-12, atol=1e-12)
+
+
+def test_profile_at_fields_and_extra_columns(prof):
+    R = jnp.geomspace(0.5, 120.0, 257) * const.AU
+    full = S.profile_at(prof, R)
+    part = S.profile_at(prof, R, ("sigma", "beta"), extra={"t": prof.temperature})
+    assert set(part) == {"sigma", "beta", "t", "valid"}
+    for k in ("sigma", "beta", "valid"):
+        np.testing.assert_array_equal(np.asarray(part[k]), np.asarray(full[k]))
+    np.testing.assert_allclose(np.asarray(part["t"]),
+                               np.interp(np.log(np.asarray(R)), np.log(np.asarray(prof.r)), np.asarray(prof.temperature)),
+                               rtol=1e-13)
+    with pytest.raises(ValueError, match="unknown fields"):
+        S.profile_at(prof, R, ("sigma", "density"))
+    with pytest.raises(ValueError, match="shadow"):
+        S.profile_at(prof, R, ("sigma",), extra={"sigma": prof.sigma})

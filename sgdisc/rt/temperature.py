@@ -95,18 +95,15 @@ def _surface_angle(profile: DiscProfile, kappa_star, n_psi: int):
     a = kappa_star * rho
     dr = jnp.diff(r)[:, None]
     tau = jnp.concatenate([jnp.zeros((1, n_psi)), jnp.cumsum(0.5 * (a[1:] + a[:-1]) * dr, axis=0)], axis=0)
-    # tau falls with psi at fixed r: psi_s = where ln tau crosses 0 (log-linear between angles)
-    lt = jnp.log(jnp.maximum(tau, 1e-300))
-
-    def crossing(lt_r):
-        above = lt_r >= 0.0
-        n_above = jnp.sum(above)
-        j = jnp.clip(n_above - 1, 0, n_psi - 2)
-        y0, y1 = lt_r[j], lt_r[j + 1]
-        t = jnp.clip(y0 / jnp.where(y0 - y1 != 0, y0 - y1, 1.0), 0.0, 1.0)
-        return jnp.where(n_above == 0, 0.0, jnp.where(n_above == n_psi, psi[-1], psi[j] + t * (psi[j + 1] - psi[j])))
-
-    ps = jax.vmap(crossing)(lt)
+    # tau falls with psi at fixed r: psi_s = where ln tau crosses 0 (log-linear between the two
+    # angles that bracket tau = 1; only those two are logged: the search needs tau >= 1 alone)
+    n_above = jnp.sum(tau >= 1.0, axis=1)
+    j = jnp.clip(n_above - 1, 0, n_psi - 2)
+    pair = jnp.take_along_axis(tau, jnp.stack([j, j + 1], axis=1), axis=1)
+    lt = jnp.log(jnp.maximum(pair, 1e-300))
+    y0, y1 = lt[:, 0], lt[:, 1]
+    t = jnp.clip(y0 / jnp.where(y0 - y1 != 0, y0 - y1, 1.0), 0.0, 1.0)
+    ps = jnp.where(n_above == 0, 0.0, jnp.where(n_above == n_psi, psi[-1], psi[j] + t * (psi[j + 1] - psi[j])))
     return jnp.maximum(jax.lax.cummax(ps), 0.0)
 
 
@@ -128,7 +125,17 @@ def grazing_angle(profile: DiscProfile, R_cm, star: Star, kappa_star: float = ST
     lnr = jnp.log(r)
     dps = jnp.gradient(ps, lnr)
     R = jnp.asarray(R_cm)
-    return 0.4 * star.rstar_cm / R + jnp.maximum(jnp.interp(jnp.log(R), lnr, dps), 0.0)
+    return _grazing_from_slope(R, jnp.interp(jnp.log(R), lnr, dps), star)
+
+
+def _grazing_from_slope(R, dpsi_dlnr, star: Star):
+    """phi = 0.4 R*/R + max(d psi_s / d ln R, 0) (``grazing_angle``), the slope given at R."""
+    return 0.4 * star.rstar_cm / R + jnp.maximum(dpsi_dlnr, 0.0)
+
+
+def _stellar_t4(R, phi, star: Star, f_in: float):
+    """T_*^4 = f_in phi (R*/R)^2 T_eff^4 (``stellar_midplane_temperature``)."""
+    return f_in * phi * (star.rstar_cm / R) ** 2 * star.teff_k**4
 
 
 def stellar_midplane_temperature(profile: DiscProfile, R_cm, star: Star, kappa_star: float = STAR_KAPPA,
@@ -144,9 +151,7 @@ def stellar_midplane_temperature(profile: DiscProfile, R_cm, star: Star, kappa_s
     blackbody disc, T^4 -> (2/(3 pi)) (R*/R)^3 T_eff^4; f_in = 1/2 also matches the Monte Carlo
     (docs/rt.md "Temperature models compared")."""
     R = jnp.asarray(R_cm)
-    phi = grazing_angle(profile, R, star, kappa_star)
-    t4 = f_in * phi * (star.rstar_cm / R) ** 2 * star.teff_k**4
-    return t4 ** 0.25
+    return _stellar_t4(R, grazing_angle(profile, R, star, kappa_star), star, f_in) ** 0.25
 
 
 def semi_analytic_midplane(profile: DiscProfile, R_cm, t_irr=0.0, star: Star | None = None, *,
@@ -162,23 +167,41 @@ def semi_analytic_midplane(profile: DiscProfile, R_cm, t_irr=0.0, star: Star | N
     midplane T^4 of an optically thick disc is linear in its flux; Nakamoto & Nakagawa 1994).
     """
     r_p = jnp.asarray(profile.r)
-    T_p = jnp.asarray(profile.temperature)
     if r_p.ndim != 1:
         raise ValueError("profile: pass a single disc (index a batched DiscProfile first)")
+    cols = midplane_columns(profile, star, kappa_star)
     R = jnp.asarray(R_cm)
+    lnR = jnp.log(jnp.maximum(R, 1e-300))
+    at_R = {k: jnp.interp(lnR, jnp.log(r_p), v) for k, v in cols.items()}
+    return midplane_from_columns(at_R, R, r_p[0], t_irr, star, f_in)
+
+
+def midplane_columns(profile: DiscProfile, star: Star | None = None, kappa_star: float = STAR_KAPPA) -> dict:
+    """The node values (on the profile's radii) that :func:`semi_analytic_midplane` interpolates
+    linearly in ln R: ``ln_t_acc`` = ln T_mid (truncated radii: ln 1e-30) and, with a star,
+    ``dpsi_dlnr`` = d psi_s / d ln R of the starlight's surface (``grazing_angle``). Interpolate
+    them at the sample radii (e.g. in one pass with the density: ``structure.profile_at``'s extra
+    columns) and combine with :func:`midplane_from_columns`."""
+    cols = {"ln_t_acc": jnp.log(jnp.maximum(jnp.asarray(profile.temperature), 1e-30))}
+    if star is not None:
+        if not isinstance(star, Star):
+            raise ValueError("star must be a sgdisc.rt.Star (or None)")
+        cols["dpsi_dlnr"] = jnp.gradient(surface_angle(profile, kappa_star), jnp.log(jnp.asarray(profile.r)))
+    return cols
+
+
+def midplane_from_columns(at_R: dict, R_cm, r_in_cm, t_irr=0.0, star: Star | None = None, f_in: float = STAR_F_IN):
+    """Midplane T [K] at radii R from :func:`midplane_columns` interpolated there (``at_R``); the
+    profile's first radius r_in holds the stellar term inside it (no disc there, e.g. an image's
+    central pixel). Eq. of :func:`semi_analytic_midplane`."""
+    T = jnp.exp(at_R["ln_t_acc"])
     # truncated radii have T = 0: the floor T_irr then applies there
-    logT = jnp.log(jnp.maximum(T_p, 1e-30))
-    T = jnp.exp(jnp.interp(jnp.log(R), jnp.log(r_p), logT))
     T = jnp.where(T > 1e-20, T, 0.0)
     T = jnp.maximum(T, t_irr)
     if star is None:
         return T
-    if not isinstance(star, Star):
-        raise ValueError("star must be a sgdisc.rt.Star (or None)")
-    # inside the disc's inner radius (no disc; e.g. an image's central pixel, R = 0) the stellar
-    # term is held at its r_in value
-    t_star = stellar_midplane_temperature(profile, jnp.maximum(R, r_p[0]), star, kappa_star, f_in)
-    return (T**4 + t_star**4) ** 0.25
+    Rs = jnp.maximum(jnp.asarray(R_cm), r_in_cm)
+    return (T**4 + _stellar_t4(Rs, _grazing_from_slope(Rs, at_R["dpsi_dlnr"], star), star, f_in)) ** 0.25
 
 
 def semi_analytic_temperature(grid: SphericalGrid, profile: DiscProfile, t_irr=0.0, n_species: int = 1,

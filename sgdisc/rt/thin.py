@@ -30,7 +30,7 @@ import numpy as np
 from .. import constants as const
 from ..blackbody import planck_nu
 from ..disc import DiscProfile
-from ..structure import SpiralParams, surface_density
+from ..structure import SpiralParams, profile_at, surface_density
 from .sources import Star
 
 __all__ = ["PixelGrid", "thin_disc_image", "thin_disc_intensity", "dust_kappa_abs", "sky_to_disc", "midplane_planck",
@@ -97,11 +97,24 @@ def thin_disc_intensity(profile: DiscProfile, spiral: SpiralParams, nu_hz, R, ph
     [cm^2 per g of dust]. T(R) = t_scale x ``temperature.semi_analytic_midplane`` (t_scale = 1:
     the model itself; the fit's temperature nuisance otherwise). ``t_table`` = (R_cm, T_K) arrays:
     T(R) log-log interpolated from that table instead (e.g. a Monte Carlo temperature; end values
-    beyond it), times t_scale."""
-    sig = surface_density(profile, R, phi, spiral)
+    beyond it), times t_scale.
+
+    The density's and the temperature model's node values are interpolated to the samples in one
+    pass (``structure.profile_at`` with the temperature's ``midplane_columns`` as extra columns):
+    the same numbers as ``surface_density`` and ``midplane_planck`` sample by sample, at a
+    reverse-mode cost of one row scatter instead of one per interpolated quantity."""
+    from .temperature import midplane_columns, midplane_from_columns
+
+    extra = midplane_columns(profile, star) if t_table is None else {}
+    loc = profile_at(profile, R, ("sigma", "alpha_grav", "beta"), extra=extra)
+    sig = surface_density(profile, R, phi, spiral, local=loc)
     nu = jnp.reshape(jnp.asarray(nu_hz), (-1,) + (1,) * R.ndim)
     tau = jnp.reshape(kappa, nu.shape) * dust_to_gas * sig[None] / cos_i
-    B = midplane_planck(profile, R, nu, t_irr=t_irr, star=star, t_scale=t_scale, t_table=t_table)
+    if t_table is None:
+        T = t_scale * midplane_from_columns(loc, R, profile.r[0], t_irr, star)
+        B = planck_nu(nu, jnp.maximum(T, 1e-3)[None])
+    else:
+        B = midplane_planck(profile, R, nu, t_irr=t_irr, star=star, t_scale=t_scale, t_table=t_table)
     return jnp.where(sig[None] > 0, formal_solution(B, tau), 0.0)
 
 
@@ -111,7 +124,8 @@ def midplane_planck(profile: DiscProfile, R, nu_hz, *, t_irr=0.0, star: Star | N
     broadcasts against R. T(R) = t_scale x ``temperature.semi_analytic_midplane(profile, R, t_irr,
     star)``, or with ``t_table`` = (R_cm, T_K) log-log interpolated from that table (end values
     beyond it), times t_scale; floored at 1e-3 K. The one definition of the thin disc's source
-    function, shared by :func:`thin_disc_intensity` and the radial tables of ``sgdisc.detect_map``."""
+    function, shared by :func:`thin_disc_intensity` (which evaluates the same T from columns it
+    interpolates with the density) and the radial tables of ``sgdisc.detect_map``."""
     from .temperature import semi_analytic_midplane
 
     if t_table is None:
