@@ -285,7 +285,7 @@ def test_stellar_term_analytic_limits():
     # (1) the tau_* = 1 surface: with h = eps R and Sigma = sigma0 au/R the radial optical depth at
     # angle psi is tau = kap sigma0 au/(2 eps) sech^2(sin psi/eps) (1/r_in - 1/r): sin psi_s =
     # eps arcsech(sqrt(1/A)), A = kap sigma0 au (1/r_in - 1/r)/(2 eps). Tolerance: trapezoid in r
-    # (400 log radii, ~1e-5) and the log-linear search in psi (160 angles, 0.4 % in psi).
+    # (400 log radii, ~1e-5) and the search in psi on 160 angles (0.4 % in psi for the log-linear one).
     r = np.asarray(prof.r)
     A = kap * sigma0 * const.AU * (1 / r[0] - 1 / r) / (2 * eps)
     sel = A > 1.5
@@ -401,3 +401,34 @@ def test_dust_temperature_accretion_heating_path(grid):
                             accretion_heating="viscous")
     with pytest.raises(ValueError, match="heat_source"):
         rt.dust_temperature("mcrt-2d", grid, rho=m.rho_dust, opacities=silicate, star=star, heat_source=q_gas[:, :2])
+
+
+def test_surface_angle_is_smooth_in_the_disc():
+    # issue 16: psi_s(r) must be a C^1 function of the disc, or the thin model's stellar heating has
+    # kinks wherever a radius's tau_* = 1 crossing passes one of the 160 grid angles (the fit's chi^2
+    # gradient by reverse mode was 3x its central difference at case C's optimum, which sat on such
+    # a kink, and LM stalled there). Scale Sigma by s until radius i's crossing sits exactly on a
+    # grid angle, then compare d psi_s(r_i)/ds just below and just above (s* -+ 1e-5): C^1 means
+    # they differ by ~1e-5 x the second derivative; the old log-linear search jumped there by
+    # ~1e-2 of the derivative (measured here: 8.0e-3 with the old search, 1.6e-5 with this one).
+    import dataclasses
+
+    prof = sgdisc.solve_disc(1e-7, 60.0)
+    kap, dpsi = rtt.STAR_KAPPA, rtt.STAR_PSI_MAX / (rtt.STAR_N_PSI - 1)
+    i = prof.r.shape[0] // 2
+
+    def psi_i(s):
+        return rtt.surface_angle(dataclasses.replace(prof, sigma=prof.sigma * s), kap)[i]
+
+    target = (np.floor(float(psi_i(1.0)) / dpsi) + 1) * dpsi  # the next grid angle up
+    lo, hi = 1.0, 1.0
+    while float(psi_i(hi)) < target:
+        hi *= 1.2
+    for _ in range(60):  # bisection: psi_s grows with the column
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if float(psi_i(mid)) < target else (lo, mid)
+    s_star = 0.5 * (lo + hi)
+    d = jax.grad(psi_i)
+    below, above = float(d(s_star - 1e-5)), float(d(s_star + 1e-5))
+    assert abs(below) > 1e-3
+    assert abs(above - below) < 1e-4 * abs(below), (below, above)

@@ -83,27 +83,65 @@ def _surface_angle(profile: DiscProfile, kappa_star, n_psi: int):
         rho = Sigma/(2 h_sg) sech^2(z/h_sg)      (the structure stage's vertical profile)
 
     psi_s is non-decreasing in r (the column along a ray only grows), so the disc never shadows
-    itself in this picture. Radii without gas hold the last psi_s."""
+    itself in this picture. Radii without gas hold the last psi_s.
+
+    The crossing tau_* = 1 is found on a C^1 representation of L(psi) = ln tau_*(r, psi): on the
+    n_psi grid angles, the cubic Hermite interpolant of L with its exact slope
+    L' = (d tau_*/d psi)/tau_* (d/dpsi sech^2 u = -2 sech^2 u tanh u du/dpsi, integrated like
+    tau_*), solved by safeguarded Newton from the secant root in the bracketing interval. So psi_s
+    and its derivatives are continuous when a radius's crossing passes a grid angle. With the
+    secant (log-linear) interpolant alone, d psi_s / d theta jumped there, and at 256 radii such
+    kinks lay everywhere in parameter space (issue 16: the fit's reverse-mode gradient of chi^2
+    was 3x its central difference at case C's optimum, and LM stalled on the kinks)."""
     r = jnp.asarray(profile.r)
     sig = jnp.asarray(profile.sigma)
     h = jnp.asarray(profile.h_sg)
     ok = (sig > 0) & (h > 0)
     hs = jnp.where(ok, h, r)
     psi = jnp.linspace(0.0, STAR_PSI_MAX, n_psi)
-    z = r[:, None] * jnp.sin(psi)[None, :]
-    rho = jnp.where(ok[:, None], sig[:, None] / (2.0 * hs[:, None]) * sech2(z / hs[:, None]), 0.0)
-    a = kappa_star * rho
+    u = r[:, None] * jnp.sin(psi)[None, :] / hs[:, None]  # >= 0
+    e = jnp.exp(-2.0 * u)  # one exponential for both: sech^2 u = 4e/(1+e)^2, tanh u = (1-e)/(1+e)
+    s2 = 4.0 * e / (1.0 + e) ** 2
+    pre = jnp.where(ok[:, None], kappa_star * sig[:, None] / (2.0 * hs[:, None]), 0.0)
+    a = pre * s2
+    # d/dpsi of the integrand: -2 sech^2 u tanh u (r cos psi / h)
+    da = pre * (-2.0 * s2 * (1.0 - e) / (1.0 + e)) * (r[:, None] * jnp.cos(psi)[None, :] / hs[:, None])
     dr = jnp.diff(r)[:, None]
-    tau = jnp.concatenate([jnp.zeros((1, n_psi)), jnp.cumsum(0.5 * (a[1:] + a[:-1]) * dr, axis=0)], axis=0)
-    # tau falls with psi at fixed r: psi_s = where ln tau crosses 0 (log-linear between the two
-    # angles that bracket tau = 1; only those two are logged: the search needs tau >= 1 alone)
+
+    def cumulative(f):
+        return jnp.concatenate([jnp.zeros((1, n_psi)), jnp.cumsum(0.5 * (f[1:] + f[:-1]) * dr, axis=0)], axis=0)
+
+    tau, dtau = cumulative(a), cumulative(da)
+    # tau falls with psi at fixed r: the bracket [psi_j, psi_j+1] holds tau = 1
     n_above = jnp.sum(tau >= 1.0, axis=1)
     j = jnp.clip(n_above - 1, 0, n_psi - 2)
-    pair = jnp.take_along_axis(tau, jnp.stack([j, j + 1], axis=1), axis=1)
-    lt = jnp.log(jnp.maximum(pair, 1e-300))
+    idx = jnp.stack([j, j + 1], axis=1)
+    pair, dpair = jnp.take_along_axis(tau, idx, axis=1), jnp.take_along_axis(dtau, idx, axis=1)
+    tiny = 1e-300
+    lt = jnp.log(jnp.maximum(pair, tiny))
     y0, y1 = lt[:, 0], lt[:, 1]
-    t = jnp.clip(y0 / jnp.where(y0 - y1 != 0, y0 - y1, 1.0), 0.0, 1.0)
-    ps = jnp.where(n_above == 0, 0.0, jnp.where(n_above == n_psi, psi[-1], psi[j] + t * (psi[j + 1] - psi[j])))
+    dpsi = psi[1] - psi[0]
+    secant = y1 - y0
+    # slopes per unit t (t = (psi - psi_j) / dpsi); where tau underflows, the secant slope
+    m = jnp.where(pair > 1e-200, dpair / jnp.maximum(pair, tiny) * dpsi, secant[:, None])
+    m0, m1 = m[:, 0], m[:, 1]
+    t = jnp.clip(y0 / jnp.where(secant != 0, -secant, 1.0), 0.0, 1.0)  # the secant root: the start
+
+    def hermite(t):
+        t2, t3 = t * t, t * t * t
+        p = (2 * t3 - 3 * t2 + 1) * y0 + (t3 - 2 * t2 + t) * m0 + (-2 * t3 + 3 * t2) * y1 + (t3 - t2) * m1
+        dp = (6 * t2 - 6 * t) * y0 + (3 * t2 - 4 * t + 1) * m0 + (-6 * t2 + 6 * t) * y1 + (3 * t2 - 2 * t) * m1
+        return p, dp
+
+    def newton(t):  # one step on the cubic, kept in the bracket (p(0) = y0 >= 0 > y1 = p(1))
+        p, dp = hermite(t)
+        return jnp.clip(t - p / jnp.where(dp < 0, dp, -1.0), 0.0, 1.0)
+
+    t0 = jax.lax.stop_gradient(t)
+    for _ in range(5):  # converge without derivatives ...
+        t0 = jax.lax.stop_gradient(newton(t0))
+    t = newton(t0)  # ... and differentiate one step at the root: the implicit derivative -dp/(dp/dt)
+    ps = jnp.where(n_above == 0, 0.0, jnp.where(n_above == n_psi, psi[-1], psi[j] + t * dpsi))
     return jnp.maximum(jax.lax.cummax(ps), 0.0)
 
 
