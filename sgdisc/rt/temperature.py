@@ -38,7 +38,7 @@ from ..grid import SphericalGrid
 from .diffusion import DiffusionInfo, diffusion_fill
 from .mcrt import MCConfig, MCResult, run_mcrt
 from .opacity import emission_from_temperature, make_dust_tables, temperature_from_emission
-from ..structure import sech2
+from ..structure import interp_columns
 from .sources import HEATING_MODES, Star, accretion_heat_source
 
 __all__ = ["TEMPERATURE_MODELS", "TemperatureResult", "dust_temperature", "semi_analytic_midplane",
@@ -210,7 +210,8 @@ def semi_analytic_midplane(profile: DiscProfile, R_cm, t_irr=0.0, star: Star | N
     cols = midplane_columns(profile, star, kappa_star)
     R = jnp.asarray(R_cm)
     lnR = jnp.log(jnp.maximum(R, 1e-300))
-    at_R = {k: jnp.interp(lnR, jnp.log(r_p), v) for k, v in cols.items()}
+    V = interp_columns(lnR, jnp.log(r_p), jnp.stack(list(cols.values()), axis=-1))
+    at_R = {k: V[..., j] for j, k in enumerate(cols)}
     return midplane_from_columns(at_R, R, r_p[0], t_irr, star, f_in)
 
 
