@@ -345,7 +345,10 @@ class ThinDiscModel:
     (a Monte Carlo temperature of the outer loop, docs/fit.md);
     edge_margin: the solver runs to (1 + margin) R_out and Sigma is tapered at R_out over
     w = max(edge_width R_out, one sub-pixel), and likewise at R_in (the solver starting at
-    max(R_in - 4 w_in, R_in/4)); n_radii: solver radii."""
+    max(R_in - 4 w_in, R_in/4)); n_radii: solver radii; centre_quadrature: the disc within three
+    sub-pixels of its centre integrated in R, not point-sampled (``thin.thin_disc_image``; with
+    point samples only, one sub-sample near the steep inner disc set the model's flux and chi^2
+    jumped as it crossed the profile's first radius)."""
 
     grid: object
     freq_ghz: float
@@ -366,6 +369,7 @@ class ThinDiscModel:
     # a fixed additive sky correction in the disc frame (sgdisc.fit_mc.DiscFrameCorrection: the Monte
     # Carlo outer loop's D = full(theta_k) - thin(theta_k)); None: the thin model alone
     sky_correction: object = None
+    centre_quadrature: bool = True
 
     @classmethod
     def for_data(cls, data, *, r_out_max_au: float = 200.0, n_sub: int = 3, npix: Optional[int] = None, **kw):
@@ -424,7 +428,8 @@ class ThinDiscModel:
                                    distance_pc=self.distance_pc, incl_deg=p["incl_deg"], pa_deg=p["pa_deg"],
                                    dx_arcsec=p["dx_arcsec"] - l0, dy_arcsec=p["dy_arcsec"] - m0,
                                    a_max_cm=p["a_max_mm"] * 0.1, dust_to_gas=p["dust_to_gas"], t_irr=p["t_irr_k"],
-                                   star=self.star, t_scale=p["t_scale"], t_table=self.t_table)
+                                   star=self.star, t_scale=p["t_scale"], t_table=self.t_table,
+                                   centre_quadrature=self.centre_quadrature)
         if self.sky_correction is not None:
             return img[0] + self.sky_correction.sky(self.grid, p, self.distance_pc, l0, m0)
         return img[0]
@@ -997,7 +1002,7 @@ def _make_solver(problem: FitProblem, solver: str, rtol: float, atol: float, max
     return jax.jit(run)
 
 
-LM_STATUS = {0: "successful", 1: "max_steps_reached", 2: "stalled"}
+LM_STATUS = {0: "successful", 1: "max_steps_reached", 2: "stalled", 3: "non_finite"}
 # _lm_normal keeps the Gauss-Newton H of the last Jacobian (and takes the exact gradient by reverse
 # mode) after an accepted step whose gain ratio rho reached this: there the quadratic model of the
 # old H predicted the decrease to within 1 - rho, and a new Jacobian (5 forward tangents of the
@@ -1019,7 +1024,8 @@ def _lm_normal(problem: FitProblem, rtol: float, atol: float, max_steps: int, re
     et al. constants). Terminates on an accepted step with max |dz| / (atol + rtol |z|) < 1 and
     |df| < atol + rtol f (optimistix's Cauchy test, on f instead of each residual), or when the
     Gauss-Newton decrement g^T H^-1 g (the chi^2 decrease a full step would give) is below
-    n_data (atol + rtol f); 'stalled' when t falls below 1e-12 (a kink: no step lowers chi^2).
+    n_data (atol + rtol f); 'stalled' when t falls below 1e-12 (a kink: no step lowers chi^2);
+    'non_finite' when chi^2, g or H at an accepted point (or the start) is not finite.
     The Jacobian is computed only at accepted points (optimistix recomputes it at every trial), and
     with ``reuse_rho`` only where the last accepted step had rho < reuse_rho; else g is the exact
     gradient, by reverse mode, and H the last Jacobian's with the BFGS update from the step s and
@@ -1084,10 +1090,10 @@ def _lm_normal(problem: FitProblem, rtol: float, atol: float, max_steps: int, re
                 jnp.abs(df) < atol + rtol * jnp.abs(f2))
             done = cauchy | (decrement(g2, H2) <= n * atol + rtol * c2)
             k2 = k + 1
-            status2 = jnp.where(~finite, 2, jnp.where(done, 0, jnp.where(t2 < 1e-12, 2, jnp.where(k2 >= max_steps, 1, -1))))
+            status2 = jnp.where(~finite, 3, jnp.where(done, 0, jnp.where(t2 < 1e-12, 2, jnp.where(k2 >= max_steps, 1, -1))))
             return jnp.where(ok, zt, z), c2, g2, H2, t2, k2, status2, stale2, n_jac2
 
-        s0 = jnp.where(~jnp.isfinite(c0), 2, -1)
+        s0 = jnp.where(jnp.isfinite(c0) & jnp.all(jnp.isfinite(g0)) & jnp.all(jnp.isfinite(H0)), -1, 3)
         st = (z0, c0, g0, H0, jnp.asarray(1.0), 0, s0, jnp.asarray(False), 1)
         z, c, g, H, t, k, status, stale, n_jac = jax.lax.while_loop(cond, body, st)
         return (z, c, k, status, n_jac) if with_jacobians else (z, c, k, status)
@@ -1230,7 +1236,8 @@ def fit_m(problem: FitProblem, m: int, z_starts: np.ndarray, solver: str = "lm",
         c2 = float(c2)
         if solver == "lbfgs" or (solver == "lm" and problem.gridded):  # integer codes (LM_STATUS)
             name = LM_STATUS.get(int(res), "max_steps_reached")
-            msg = {"successful": name, "stalled": "stalled: no step lowers chi^2 (a kink) or a non-finite chi^2"}.get(
+            msg = {"successful": name, "stalled": "stalled: no step lowers chi^2 (a kink)",
+                   "non_finite": "stopped: a non-finite chi^2, gradient or Gauss-Newton Hessian"}.get(
                 name, f"the maximum number of steps ({max_steps}) was reached")
         else:
             name, msg = _result_message(res)

@@ -22,7 +22,7 @@ Where D lives (``correction="image"``): in the **disc frame**. full and thin are
 at PA = 0 and no offset, on a grid ``oversample`` times finer than the model's, and D is carried
 as surface brightness in disc-plane coordinates: at parameters theta each sub-sample of the
 model's pixels is mapped to the disc plane (:func:`sgdisc.rt.thin.sky_to_disc`) and D is sampled
-there (bilinear). So D turns and moves with the disc when PA, dx, dy change (a correction fixed in
+there (Keys' cubic convolution, C^1: :func:`cubic_sample`). So D turns and moves with the disc when PA, dx, dy change (a correction fixed in
 the sky frame, or a fixed visibility offset, would pin the spiral's phase and the centre to
 theta_k's values and pull the refit towards them); it is exact for rotations and shifts and
 first-order for changes of inclination (the thin model's 1/cos i optical depth is not applied to
@@ -122,11 +122,9 @@ class DiscFrameCorrection:
     def sky(self, grid, p, distance_pc, l0=0.0, m0=0.0):
         """D on ``grid`` (:class:`sgdisc.rt.thin.PixelGrid`) [Jy/pixel] for physical parameters p
         (incl_deg, pa_deg, dx_arcsec, dy_arcsec; jnp, differentiable): the mean over each pixel's
-        n_sub x n_sub sub-samples of the bilinearly interpolated surface brightness of D at the
-        disc-plane point the sub-sample sees; (l0, m0): the grid centre's offset from the phase
+        n_sub x n_sub sub-samples of the interpolated surface brightness of D at the
+        disc-plane point the sub-sample sees (:func:`cubic_sample`: C^1 in theta); (l0, m0): the grid centre's offset from the phase
         centre (``ThinDiscModel.centre_offset_arcsec``)."""
-        from jax.scipy.ndimage import map_coordinates
-
         from .rt.thin import sky_to_disc
 
         X, Y = grid.subsample_xy()
@@ -137,11 +135,39 @@ class DiscFrameCorrection:
         n = self.image.shape[0]
         col = x_ref / self.pixel_arcsec + (n - 1) / 2.0
         row = y_ref / self.pixel_arcsec + (n - 1) / 2.0
-        s = map_coordinates(jnp.asarray(self.image), [row, col], order=1, mode="constant", cval=0.0)
+        s = cubic_sample(jnp.asarray(self.image), row, col)
         s = s * (grid.pixel_arcsec / self.pixel_arcsec) ** 2  # Jy per reference pixel -> per model pixel
         k, nm = grid.n_sub, grid.npix
         out = s.reshape(nm, k, nm, k).mean(axis=(1, 3))
         return out if self.sky_fixed is None else out + jnp.asarray(self.sky_fixed)
+
+
+def _keys_weights(f):
+    """The four weights of Keys' cubic convolution (a = -1/2, Catmull-Rom) for the taps at offsets
+    -1, 0, 1, 2 from floor(u), f = u - floor(u) in [0, 1): W(f + 1), W(f), W(1 - f), W(2 - f) with
+    W(t) = 3/2 |t|^3 - 5/2 |t|^2 + 1 (|t| <= 1), -1/2 |t|^3 + 5/2 |t|^2 - 4 |t| + 2 (1 < |t| < 2)."""
+    f2, f3 = f * f, f * f * f
+    return jnp.stack([-0.5 * f3 + f2 - 0.5 * f, 1.5 * f3 - 2.5 * f2 + 1.0, -1.5 * f3 + 2.0 * f2 + 0.5 * f,
+                      0.5 * f3 - 0.5 * f2], axis=-1)
+
+
+def cubic_sample(image, row, col):
+    """``image`` (n, n) at fractional pixel coordinates (row, col) (any shape; pixel centres at
+    integers), zero outside: Keys' cubic convolution (Keys 1981, IEEE Trans. ASSP 29, 1153; a = -1/2),
+    separable over 4 x 4 taps. It interpolates (exact at pixel centres), reproduces quadratics, and
+    is C^1 in the coordinates. Bilinear sampling (order 1) is only C^0: its derivative jumps each
+    time a sample crosses a pixel centre, and with the loop's n_sub sub-samples on the reference
+    pixels' own lattice (n_sub = oversample) every sample crosses at once when the disc moves, so
+    chi^2 had kinks one reference pixel apart in dx, dy that stalled the refits (case C)."""
+    n0, n1 = image.shape
+    pad = jnp.pad(image, 2)  # zeros: taps outside the image contribute nothing (mode 'constant', cval 0)
+    r0, c0 = jnp.floor(row), jnp.floor(col)
+    wr, wc = _keys_weights(row - r0), _keys_weights(col - c0)
+    taps = jnp.arange(-1, 3)
+    ir = jnp.clip(r0.astype(jnp.int32)[..., None] + taps + 2, 0, n0 + 3)  # (..., 4) into the padded image
+    ic = jnp.clip(c0.astype(jnp.int32)[..., None] + taps + 2, 0, n1 + 3)
+    vals = pad[ir[..., :, None], ic[..., None, :]]  # (..., 4, 4)
+    return jnp.einsum("...a,...b,...ab->...", wr, wc, vals)
 
 
 # ---------------------------------------------------------------------------- the two models
@@ -184,7 +210,8 @@ def thin_reference_image(model, p: dict, m, oversample: int = 3) -> np.ndarray:
     img = thin.thin_disc_image(model.profile(q), model.spiral(m), [model.freq_ghz], _reference_grid(model, oversample),
                                distance_pc=model.distance_pc, a_max_cm=q["a_max_mm"] * 0.1,
                                dust_to_gas=q["dust_to_gas"], t_irr=q["t_irr_k"], star=model.star,
-                               star_in_image=False, t_scale=q["t_scale"], t_table=model.t_table)
+                               star_in_image=False, t_scale=q["t_scale"], t_table=model.t_table,
+                               centre_quadrature=model.centre_quadrature)
     return np.asarray(img[0])
 
 
@@ -197,7 +224,8 @@ def thin_sky_no_star(model, p: dict, m) -> np.ndarray:
                                distance_pc=model.distance_pc, incl_deg=p["incl_deg"], pa_deg=p["pa_deg"],
                                dx_arcsec=p["dx_arcsec"] - l0, dy_arcsec=p["dy_arcsec"] - m0,
                                a_max_cm=p["a_max_mm"] * 0.1, dust_to_gas=p["dust_to_gas"], t_irr=p["t_irr_k"],
-                               star=model.star, star_in_image=False, t_scale=p["t_scale"], t_table=model.t_table)
+                               star=model.star, star_in_image=False, t_scale=p["t_scale"], t_table=model.t_table,
+                               centre_quadrature=model.centre_quadrature)
     return np.asarray(img[0])
 
 

@@ -5,6 +5,7 @@ fit does not contain, the stopping rule's bookkeeping, and bad input."""
 from __future__ import annotations
 
 import dataclasses
+from unittest import mock
 
 import jax
 import jax.numpy as jnp
@@ -64,6 +65,50 @@ def test_disc_frame_sampler_follows_the_sky_conventions():
     # a coarser model grid: flux per model pixel scales with the pixel area (sub-sampled mean)
     g2 = thin.PixelGrid(npix=5, pixel_arcsec=3 * px, n_sub=3)
     assert abs(float(np.sum(corr.sky(g2, _params(), D_PC))) - 1.5 * 9 / 9) < 1e-12
+
+
+def test_cubic_sample_reproduces_quadratics_and_is_zero_outside():
+    """Keys' cubic convolution (a = -1/2) reproduces polynomials of degree <= 2 exactly (Keys 1981)
+    where all 16 taps lie inside the image, and is zero far outside it."""
+    n = 12
+    r, c = np.mgrid[0:n, 0:n].astype(float)
+    quad = 0.3 + 0.2 * r - 0.1 * c + 0.05 * r * r - 0.02 * r * c + 0.03 * c * c
+    rng = np.random.default_rng(3)
+    rs, cs = rng.uniform(1.0, n - 2.0, 200), rng.uniform(1.0, n - 2.0, 200)
+    got = np.asarray(fit_mc.cubic_sample(jnp.asarray(quad), jnp.asarray(rs), jnp.asarray(cs)))
+    want = 0.3 + 0.2 * rs - 0.1 * cs + 0.05 * rs * rs - 0.02 * rs * cs + 0.03 * cs * cs
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    far = fit_mc.cubic_sample(jnp.asarray(quad), jnp.asarray([-3.0, n + 2.0, 5.0, -40.0]),
+                              jnp.asarray([5.0, 5.0, n + 2.5, 1e6]))
+    assert np.all(np.asarray(far) == 0.0)
+
+
+def test_disc_frame_sampler_is_smooth_in_the_offset():
+    """d chi^2 / d dx must not jump when the sub-samples cross the reference pixels' centres. With
+    n_sub = oversample = 3 they all cross at once (at dx = 0 here); bilinear sampling jumped there
+    (the control below), which stalled the loop's refits on case C."""
+    from jax.scipy.ndimage import map_coordinates
+
+    n, px = 45, 0.04
+    yy, xx = np.mgrid[0:n, 0:n] - (n - 1) / 2
+    rr = np.hypot(xx, yy) * px
+    img = np.exp(-rr / 0.15) + 0.3 * np.exp(-rr / 0.6) * np.cos(3 * np.arctan2(yy, xx) + 10 * rr)
+    grid = thin.PixelGrid(npix=15, pixel_arcsec=3 * px, n_sub=3)
+    w = np.random.default_rng(0).normal(size=(15, 15))
+    corr = fit_mc.DiscFrameCorrection(img, px)
+
+    def dloss_at(sample, dxs):  # d/d dx of a fixed weighting of D's sky, with D sampled by `sample`
+        g = jax.vmap(jax.grad(lambda dx: jnp.sum(w * corr.sky(grid, _params(dx_arcsec=dx), D_PC))))
+        with mock.patch.object(fit_mc, "cubic_sample", sample):
+            return np.asarray(g(jnp.asarray(dxs)))
+
+    eps = 1e-7 * px
+    for sample, smooth in ((fit_mc.cubic_sample, True),
+                           (lambda im, r, c: map_coordinates(im, [r, c], order=1, mode="constant", cval=0.0), False)):
+        g_m, g_p, g_lo, g_hi = dloss_at(sample, [-eps, eps, -0.5 * px, 0.5 * px])
+        scale = max(abs(g_lo), abs(g_hi))
+        jump = abs(g_p - g_m)
+        assert (jump < 1e-4 * scale) == smooth, (smooth, jump, scale)
 
 
 @pytest.mark.slow

@@ -167,3 +167,39 @@ def test_one_pass_intensity_is_the_per_sample_definition():
             continue
         assert bool(jnp.all(jnp.isfinite(v)))
         np.testing.assert_allclose(np.asarray(v), np.asarray(u), rtol=1e-9, atol=1e-9 * float(jnp.max(jnp.abs(u)) + 1e-300))
+
+
+def test_centre_quadrature_flux_is_smooth_in_the_offset_and_converged():
+    """The fit model's centre (centre_quadrature): the image's flux must not depend on where the
+    sub-samples fall relative to the disc centre, must equal the point samples' converged limit
+    (n_sub -> large), and its derivative in the offset must agree with central differences. With
+    point samples only, the flux of a coarse uv grid jumps by 3 % as the centre passes a sub-sample."""
+    from sgdisc import fit
+
+    pix, npix, d = 0.085, 24, 140.0
+    coarse = thin.PixelGrid(npix, pix, 3)
+    star = rt.Star(rstar_cm=2.325 * const.R_SUN, teff_k=4350.0, mstar_g=const.M_SUN)  # heats a hot inner rim
+    mdl = fit.ThinDiscModel(grid=coarse, freq_ghz=345.0, distance_pc=d, star=star)
+    p = {n: jnp.asarray(v, jnp.float64) for n, v in fit.DEFAULT_INIT.items()}
+    p.update(log_mdot=jnp.asarray(-7.0), r_out_au=jnp.asarray(60.0))
+    prof, spiral = mdl.profile(p), mdl.spiral(6)
+
+    def flux(dx, cq=True, grid=coarse):
+        return jnp.sum(thin.thin_disc_image(prof, spiral, [345.0], grid, distance_pc=d, dx_arcsec=dx, dy_arcsec=pix / 6,
+                                            star=star, star_in_image=False, centre_quadrature=cq))
+
+    # the image centre is a pixel corner (npix even), the nearest sub-samples 1/6 pixel from it in X
+    # and Y: with dy = pix / 6 the disc centre passes over one at dx = pix / 6
+    dxs = jnp.asarray(pix / 6 + np.linspace(-3e-3, 3e-3, 13))
+    quad = np.asarray(jax.jit(jax.vmap(flux))(dxs))
+    point = np.asarray(jax.jit(jax.vmap(lambda x: flux(x, False)))(dxs))
+    fine = float(jax.jit(lambda x: flux(x, False, thin.PixelGrid(npix, pix, 45)))(0.0))
+    # measured: 3.7e-5 and 3.1e-2 of the flux; the mean 4e-4 below n_sub = 45
+    assert np.ptp(quad) < 2e-4 * fine and np.ptp(point) > 1e-2 * fine, (np.ptp(quad), np.ptp(point), fine)
+    assert abs(quad.mean() / fine - 1.0) < 3e-3, (quad.mean(), fine)
+    h = 1e-6
+    xs = jnp.asarray([pix / 6, 0.0])  # on a sub-sample, and between
+    g = np.asarray(jax.jit(jax.vmap(jax.grad(flux)))(xs))
+    both = np.asarray(jax.jit(jax.vmap(flux))(jnp.concatenate([xs + h, xs - h])))
+    fd = (both[:2] - both[2:]) / (2 * h)
+    np.testing.assert_allclose(g, fd, rtol=0, atol=1e-4 * abs(fine) / pix)

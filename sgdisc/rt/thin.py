@@ -144,10 +144,73 @@ def formal_solution(b_nu, tau_los):
     return b_nu * (-jnp.expm1(-tau_los))
 
 
+# The disc's centre in the fit's model (thin_disc_image(centre_quadrature=True)): within R_c of the
+# centre the point sub-samples are faded out (weight 0 inside R_0, a C^1 smoothstep to 1 at R_c) and
+# the rest of the intensity there is integrated in R (Gauss-Legendre in ln R, two panels) and over
+# azimuth, and put at the centre as a compact source. [sub-pixels]; quadrature nodes per panel, azimuths.
+CENTRE_R0_SUB, CENTRE_RC_SUB = 1.0, 3.0
+CENTRE_N_R, CENTRE_N_PHI = 24, 24
+
+
+def centre_weight(R, sub_cm):
+    """The point samples' share of the intensity at disc radius R [cm]: 0 inside R_0 = CENTRE_R0_SUB
+    sub-pixels, 1 beyond R_c = CENTRE_RC_SUB, the C^1 smoothstep 3x^2 - 2x^3 between."""
+    r0, rc = CENTRE_R0_SUB * sub_cm, CENTRE_RC_SUB * sub_cm
+    x = jnp.clip((R - r0) / (rc - r0), 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _centre_flux(profile, spiral, nu, kappa, sub_cm, distance_pc, incl_deg, **kw):
+    """(n_freq,) [Jy]: the flux the point samples leave out, cos i / d^2 int_0^R_c (1 - w(R)) <I>(R)
+    2 pi R dR (:func:`centre_weight`; <I> the mean over CENTRE_N_PHI azimuths, exact for the spiral's
+    first CENTRE_N_PHI - 1 harmonics; I = 0 inside the profile's first radius). The steep inner disc
+    (a hot optically thick rim on a few au, below one sub-pixel of a uv model grid) seen by one point
+    sample made the model's flux depend on where that sample fell: chi^2 jumped when it crossed the
+    profile's first radius, and case C's loop stalled there."""
+    r0, rc = CENTRE_R0_SUB * sub_cm, CENTRE_RC_SUB * sub_cm
+    x, wq = np.polynomial.legendre.leggauss(CENTRE_N_R)
+    r_lo = jnp.minimum(profile.r[0], r0)
+    lnR, wlnR = [], []
+    for a, b in ((jnp.log(r_lo), jnp.log(r0)), (jnp.log(r0), jnp.log(rc))):
+        lnR.append(a + (b - a) * (x + 1.0) / 2.0)
+        wlnR.append((b - a) / 2.0 * wq)
+    lnR, wlnR = jnp.concatenate(lnR), jnp.concatenate(wlnR)
+    Rq = jnp.exp(lnR)
+    phi = (np.arange(CENTRE_N_PHI) + 0.5) * (2.0 * np.pi / CENTRE_N_PHI)
+    RR, PP = jnp.broadcast_arrays(Rq[:, None], jnp.asarray(phi)[None, :])
+    ci = jnp.cos(jnp.deg2rad(incl_deg))
+    I = thin_disc_intensity(profile, spiral, jnp.ravel(nu), RR, PP, kappa, cos_i=ci, **kw).mean(axis=-1)
+    area = 2.0 * jnp.pi * Rq * Rq * wlnR * (1.0 - centre_weight(Rq, sub_cm))  # 2 pi R dR = 2 pi R^2 dlnR
+    return jnp.sum(I * area[None], axis=-1) * ci / (distance_pc * const.PC) ** 2 / const.JY
+
+
+def splat_quadratic(img, cx, cy, flux):
+    """img (n_freq, n, n) plus a point source of ``flux`` (n_freq,) [Jy] at fractional pixel (column
+    cx, row cy), spread over 3 x 3 pixels by the quadratic B-spline (weights (1/2 - t)^2/2,
+    3/4 - t^2, (1/2 + t)^2/2, t the offset from the nearest pixel): flux and centroid exact, C^1 in
+    the position (a bilinear share is only C^0); outside the image it is dropped."""
+    n = img.shape[-1]
+
+    def weights(c):
+        i = jnp.round(c)
+        t = c - i
+        return i.astype(jnp.int32), jnp.stack([0.5 * (0.5 - t) ** 2, 0.75 - t * t, 0.5 * (0.5 + t) ** 2])
+
+    ix, wx = weights(cx)
+    iy, wy = weights(cy)
+    for a in range(3):
+        for b in range(3):
+            jx, jy = ix + b - 1, iy + a - 1
+            inside = (jx >= 0) & (jx < n) & (jy >= 0) & (jy < n)
+            img = img.at[:, jnp.clip(jy, 0, n - 1), jnp.clip(jx, 0, n - 1)].add(
+                jnp.where(inside, wy[a] * wx[b], 0.0) * flux)
+    return img
+
+
 def thin_disc_image(profile: DiscProfile, spiral: SpiralParams, freq_ghz, pixels: PixelGrid, *, distance_pc,
                     incl_deg=0.0, pa_deg=0.0, dx_arcsec=0.0, dy_arcsec=0.0, a_max_cm=0.2, dust_to_gas=0.01,
                     t_irr=0.0, star: Star | None = None, kappa_abs=None, star_in_image: bool = True,
-                    t_scale=1.0, t_table=None):
+                    t_scale=1.0, t_table=None, centre_quadrature: bool = False):
     """Sky image [Jy/pixel], shape (n_freq, npix, npix), of a thin vertically isothermal disc.
 
     profile: one disc (``sgdisc.solve_disc`` / ``solve_disc_cgs``); spiral: ``SpiralParams``;
@@ -157,7 +220,9 @@ def thin_disc_image(profile: DiscProfile, spiral: SpiralParams, freq_ghz, pixels
     star: its temperature heats the disc (through ``semi_analytic_midplane``) and, with
     ``star_in_image``, its blackbody flux pi R*^2 B_nu(T*)/d^2 is added at the disc centre,
     shared bilinearly between the four nearest pixels (differentiable in the offset);
-    t_scale, t_table: a factor on the disc temperature, a tabulated T(R) (:func:`thin_disc_intensity`).
+    t_scale, t_table: a factor on the disc temperature, a tabulated T(R) (:func:`thin_disc_intensity`);
+    centre_quadrature: integrate the disc within a few sub-pixels of its centre by quadrature in R
+    instead of the point sub-samples (:func:`_centre_flux`; the fit's model uses it).
     """
     freq = np.atleast_1d(np.asarray(freq_ghz, dtype=np.float64))
     nu = freq * 1e9
@@ -169,9 +234,18 @@ def thin_disc_image(profile: DiscProfile, spiral: SpiralParams, freq_ghz, pixels
     I = thin_disc_intensity(profile, spiral, nu, R, phi, kappa, dust_to_gas=dust_to_gas, t_irr=t_irr, star=star,
                             cos_i=jnp.cos(jnp.deg2rad(incl_deg)), t_scale=t_scale, t_table=t_table)
     n, k = pixels.npix, pixels.n_sub
+    if centre_quadrature:
+        sub_cm = pixels.pixel_arcsec / k * const.ARCSEC * distance_pc * const.PC
+        I = I * centre_weight(R, sub_cm)[None]
     I = I.reshape(freq.size, n, k, n, k).mean(axis=(2, 4))
     omega_pix = (pixels.pixel_arcsec * const.ARCSEC) ** 2
     img = I * omega_pix / const.JY
+    if centre_quadrature:
+        f_c = _centre_flux(profile, spiral, nu, kappa, sub_cm, distance_pc, incl_deg, dust_to_gas=dust_to_gas,
+                           t_irr=t_irr, star=star, t_scale=t_scale, t_table=t_table)
+        cx = (n - 1) / 2.0 - dx_arcsec / pixels.pixel_arcsec
+        cy = (n - 1) / 2.0 + dy_arcsec / pixels.pixel_arcsec
+        img = splat_quadratic(img, cx, cy, f_c)
     if star is not None and star_in_image:
         f_star = jnp.pi * (star.rstar_cm / (distance_pc * const.PC)) ** 2 * planck_nu(jnp.asarray(nu), star.teff_k) / const.JY
         # centre position in pixel index units (column index grows west = -RA)
