@@ -155,13 +155,14 @@ def test_one_pass_intensity_is_the_per_sample_definition():
     def one_pass(p, t_irr, cos_i):
         return thin.thin_disc_intensity(p, spiral, nu, R, phi, kappa, t_irr=t_irr, star=star, cos_i=cos_i)
 
+    per_sample_j, one_pass_j = jax.jit(per_sample), jax.jit(one_pass)  # compiled: eager op-by-op is slower here
     for t_irr in (0.0, 30.0):
-        a, b = per_sample(prof, t_irr, 0.8), one_pass(prof, t_irr, 0.8)
+        a, b = per_sample_j(prof, t_irr, 0.8), one_pass_j(prof, t_irr, 0.8)
         assert float(jnp.max(a)) > 0 and int(jnp.sum(a[0] > 0)) > 300
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12 * float(jnp.max(a)))
     # gradients with respect to the profile (all its fields) and the viewing geometry
-    ga = jax.grad(lambda p, c: jnp.sum(per_sample(p, 10.0, c)), argnums=(0, 1), allow_int=True)(prof, 0.8)
-    gb = jax.grad(lambda p, c: jnp.sum(one_pass(p, 10.0, c)), argnums=(0, 1), allow_int=True)(prof, 0.8)
+    ga = jax.jit(jax.grad(lambda p, c: jnp.sum(per_sample(p, 10.0, c)), argnums=(0, 1), allow_int=True))(prof, 0.8)
+    gb = jax.jit(jax.grad(lambda p, c: jnp.sum(one_pass(p, 10.0, c)), argnums=(0, 1), allow_int=True))(prof, 0.8)
     for u, v in zip(jax.tree_util.tree_leaves(ga), jax.tree_util.tree_leaves(gb)):
         if u.dtype == jax.dtypes.float0:
             continue
