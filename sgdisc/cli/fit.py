@@ -51,9 +51,10 @@ FIT_KEYS = ("free", "m", "n_starts", "solver", "max_steps", "hessian", "seed", "
             "mc_accretion_heating", "preset_systematic")
 
 
-# what experiments/othercode_fit.py measured on data made by other codes (docs/fit.md)
-SYSTEMATICS_NOTE = ("On data from other codes (Hyperion + CASA) the thin model's temperature shifted log Mdot by "
-                    "0.1-1.0 dex and the preset by 0.4-1.4 dex, while R_out stayed within 10 %: fit with [fit] "
+# what experiments/othercode_cli.py measured on data made by other codes (docs/fit.md; session 12: the
+# thin fits and the preset refits of cases A, C, D)
+SYSTEMATICS_NOTE = ("On data from other codes (Hyperion + CASA) the thin model alone missed log Mdot by "
+                    "0.06-0.12 dex and the preset shifted it by 0.6-1.4 dex, while R_out stayed within 10 %: fit with [fit] "
                     "temperature = \"monte-carlo\" for an error budget that includes the first, and quote the "
                     "preset's shift (preset_systematic = true) (docs/fit.md, 'Data sgdisc did not make').")
 
