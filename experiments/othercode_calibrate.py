@@ -6,13 +6,14 @@ the loop on the Hyperion + CASA cases). The calibration set is every fit of a pr
 data (the other preset's fits measure the preset systematic, quoted separately). For each fit i
 and parameter (log Mdot [dex]; R_out as a fraction of the truth): r_i = fit - truth and
 s_i^2 = statistical^2 + Monte Carlo^2 + loop^2 (the loop's own error budget, without a model
-term). The model discrepancy is the method-of-moments estimate
+term). The model discrepancy sigma_model is the root of
 
-    sigma_model^2 = max(0, mean_i (r_i^2 - s_i^2)),
+    mean_i r_i^2 / (s_i^2 + sigma_model^2) = 1
 
-the variance the other terms leave unexplained, so that r_i / sqrt(s_i^2 + sigma_model^2) has
-unit mean square over the calibration set. In-sample that holds by construction; the check is
-leave-one-out: sigma_model from the other fits, and whether |r_i| <= sqrt(s_i^2 + sigma_(-i)^2).
+(0 where the s_i explain the residuals), so that r_i / sqrt(s_i^2 + sigma_model^2) has unit mean
+square over the calibration set (:func:`sigma_model`; until session 12 the method of moments
+max(0, mean(r^2 - s^2)), which one fit with a large s_i drove to 0 for R_out). In-sample that holds
+by construction; the check is leave-one-out: sigma_model from the other fits, and whether |r_i| <= sqrt(s_i^2 + sigma_(-i)^2).
 With a handful of datasets it is a rough number, and the table says how many.
 
 Writes sgdisc/data/fit/model_discrepancy.json (read by sgdisc.fit_mc.model_discrepancy, so that
@@ -49,10 +50,29 @@ def residuals(row: dict, name: str) -> tuple[float, float]:
 
 
 def sigma_model(pairs) -> float:
-    pairs = list(pairs)
+    """The model discrepancy that gives the normalised residuals unit mean square,
+
+        mean_i r_i^2 / (s_i^2 + sigma^2) = 1,
+
+    (the Paule & Mandel 1982 estimator of a between-method variance, J. Res. NBS 87, 377, with the
+    known truth as the reference value), solved by bisection in sigma^2; 0 where the s_i alone
+    already explain the residuals (mean r^2/s^2 <= 1). With per-fit errors of very different sizes
+    it is what the calibration needs; the method of moments mean(r^2 - s^2) is not (one fit with a
+    large s_i can drive it to 0 while the others are many sigma out)."""
+    pairs = [(float(r), float(s)) for r, s in pairs]
     if not pairs:
         return float("nan")
-    return math.sqrt(max(0.0, sum(r * r - s * s for r, s in pairs) / len(pairs)))
+
+    def excess(v):  # mean r^2 / (s^2 + v) - 1, decreasing in v
+        return sum(r * r / (s * s + v) if s * s + v > 0 else (math.inf if r else 0.0) for r, s in pairs) / len(pairs) - 1.0
+
+    if excess(0.0) <= 0.0:
+        return 0.0
+    lo, hi = 0.0, max(r * r for r, _ in pairs) + 1e-300
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if excess(mid) > 0.0 else (lo, mid)
+    return math.sqrt(0.5 * (lo + hi))
 
 
 def calibrate(rows: list) -> dict:

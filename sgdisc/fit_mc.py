@@ -79,8 +79,9 @@ def model_discrepancy(preset: str, correction: str = "image") -> Optional[dict]:
     """The loop's model discrepancy, calibrated on data sgdisc did not make (Hyperion temperatures
     and images, CASA visibilities: tests/data/othercode) by ``experiments/othercode_calibrate.py``:
     the 1-sigma error of the loop's fixed point that its statistical, Monte Carlo and loop terms
-    leave out (sigma_model^2 = mean over the calibration fits of r_i^2 - s_i^2, r_i = fit - truth,
-    s_i the other terms; floor 0), for log_mdot [dex] and r_out_au [fraction of R_out]. Returns
+    leave out (the root of mean_i r_i^2 / (s_i^2 + sigma_model^2) = 1 over the calibration fits,
+    r_i = fit - truth, s_i the other terms; floor 0), for log_mdot [dex] and r_out_au [fraction of
+    R_out]. Returns
     the file's record for this correction ({"sigma": {...}, "datasets": [...], ...}), or None
     where it was not calibrated. ``preset`` is recorded with it: the calibration pools the fits
     of each preset to its own data (the preset as such is a separate systematic: refit with the

@@ -352,15 +352,22 @@ def _calibrate_module():
 
 
 def test_model_discrepancy_estimator_recovers_a_known_sigma():
-    """sigma_model^2 = mean(r^2 - s^2): residuals drawn with a model error of 0.1 and per-fit
-    errors s_i in [0.01, 0.05] give 0.1 to within 4 % over 4000 draws (the estimator's relative
-    s.e. is ~1.5 % here); residuals that the s_i explain give 0 (the floor)."""
+    """sigma_model from mean r^2 / (s^2 + sigma^2) = 1: residuals drawn with a model error of 0.1
+    and per-fit errors s_i in [0.01, 0.05] give 0.1 to within 4 % over 4000 draws (the estimator's
+    relative s.e. is ~1.5 % here); residuals that the s_i explain give 0 (the floor); and with very
+    unequal s_i (one fit's s far above its residual) the others still set it: for residuals
+    (0.01, 0.01) with s (0.001, 0.001) and (0.03, 0.09) it is the value that makes the normalised
+    residuals' mean square 1 (the method of moments gave 0 there)."""
     cal = _calibrate_module()
     rng = np.random.default_rng(0)
     s = rng.uniform(0.01, 0.05, 4000)
     r = rng.normal(0.0, np.sqrt(0.1**2 + s**2))
     assert cal.sigma_model(zip(r, s)) == pytest.approx(0.1, rel=0.04)
     assert cal.sigma_model(zip(0.5 * s, s)) == 0.0
+    r3, s3 = np.array([0.01, 0.01, 0.03]), np.array([0.001, 0.001, 0.09])
+    sig = cal.sigma_model(zip(r3, s3))
+    assert sig > 0 and np.mean(r3**2 / (s3**2 + sig**2)) == pytest.approx(1.0, abs=1e-9)
+    assert np.mean(r3**2 - s3**2) < 0  # the method of moments' 0
 
 
 def test_model_discrepancy_file_is_the_calibration_of_the_committed_fits():
