@@ -419,20 +419,27 @@ class ThinDiscModel:
         return SpiralParams(m=jnp.asarray(m, jnp.float64), a=self.spiral_a_au * const.AU, b=self.spiral_b,
                             beta_fixed=self.beta_fixed, amplitude=self.amplitude)
 
-    def sky(self, p, m):
-        """Model sky [Jy/pixel], (npix, npix), disc centre at (dx, dy) from the phase centre."""
+    def thin_image(self, p, m, grid=None, star_in_image: bool = True, phase_centre: bool = True):
+        """The thin disc alone (no ``sky_correction``) [Jy/pixel], (npix, npix) on ``grid`` (default
+        the model's), for physical parameters p; phase_centre: the disc centre at (dx, dy) from the
+        phase centre (False: from the grid centre, as the Monte Carlo loop's reference images)."""
         from .rt import thin
 
-        l0, m0 = self.centre_offset_arcsec
-        img = thin.thin_disc_image(self.profile(p), self.spiral(m), [self.freq_ghz], self.grid,
+        l0, m0 = self.centre_offset_arcsec if phase_centre else (0.0, 0.0)
+        img = thin.thin_disc_image(self.profile(p), self.spiral(m), [self.freq_ghz], grid or self.grid,
                                    distance_pc=self.distance_pc, incl_deg=p["incl_deg"], pa_deg=p["pa_deg"],
                                    dx_arcsec=p["dx_arcsec"] - l0, dy_arcsec=p["dy_arcsec"] - m0,
                                    a_max_cm=p["a_max_mm"] * 0.1, dust_to_gas=p["dust_to_gas"], t_irr=p["t_irr_k"],
-                                   star=self.star, t_scale=p["t_scale"], t_table=self.t_table,
-                                   centre_quadrature=self.centre_quadrature)
-        if self.sky_correction is not None:
-            return img[0] + self.sky_correction.sky(self.grid, p, self.distance_pc, l0, m0)
+                                   star=self.star, star_in_image=star_in_image, t_scale=p["t_scale"],
+                                   t_table=self.t_table, centre_quadrature=self.centre_quadrature)
         return img[0]
+
+    def sky(self, p, m):
+        """Model sky [Jy/pixel], (npix, npix), disc centre at (dx, dy) from the phase centre."""
+        img = self.thin_image(p, m)
+        if self.sky_correction is not None:
+            return img + self.sky_correction.sky(self.grid, p, self.distance_pc, *self.centre_offset_arcsec)
+        return img
 
     def primary_beam(self):
         from .observe import uv as uvm

@@ -205,29 +205,13 @@ def _face_on(p: dict) -> dict:
 def thin_reference_image(model, p: dict, m, oversample: int = 3) -> np.ndarray:
     """thin(theta) face-on at PA = 0, centred, without the star, on the reference grid (the model's
     pixels / ``oversample``) [Jy/pixel]: the thin half of D."""
-    from .rt import thin
-
-    q = _face_on(p)
-    img = thin.thin_disc_image(model.profile(q), model.spiral(m), [model.freq_ghz], _reference_grid(model, oversample),
-                               distance_pc=model.distance_pc, a_max_cm=q["a_max_mm"] * 0.1,
-                               dust_to_gas=q["dust_to_gas"], t_irr=q["t_irr_k"], star=model.star,
-                               star_in_image=False, t_scale=q["t_scale"], t_table=model.t_table,
-                               centre_quadrature=model.centre_quadrature)
-    return np.asarray(img[0])
+    return np.asarray(model.thin_image(_face_on(p), m, grid=_reference_grid(model, oversample), star_in_image=False,
+                                       phase_centre=False))
 
 
 def thin_sky_no_star(model, p: dict, m) -> np.ndarray:
     """thin(theta) on the model grid [Jy/pixel] without the star (``ThinDiscModel.sky`` less the star)."""
-    from .rt import thin
-
-    l0, m0 = model.centre_offset_arcsec
-    img = thin.thin_disc_image(model.profile(p), model.spiral(m), [model.freq_ghz], model.grid,
-                               distance_pc=model.distance_pc, incl_deg=p["incl_deg"], pa_deg=p["pa_deg"],
-                               dx_arcsec=p["dx_arcsec"] - l0, dy_arcsec=p["dy_arcsec"] - m0,
-                               a_max_cm=p["a_max_mm"] * 0.1, dust_to_gas=p["dust_to_gas"], t_irr=p["t_irr_k"],
-                               star=model.star, star_in_image=False, t_scale=p["t_scale"], t_table=model.t_table,
-                               centre_quadrature=model.centre_quadrature)
-    return np.asarray(img[0])
+    return np.asarray(model.thin_image(p, m, star_in_image=False))
 
 
 def emission_temperature_table(grid, rho_dust, temperature, kappa_abs: float, freq_ghz: float):

@@ -240,17 +240,15 @@ def thin_disc_image(profile: DiscProfile, spiral: SpiralParams, freq_ghz, pixels
     I = I.reshape(freq.size, n, k, n, k).mean(axis=(2, 4))
     omega_pix = (pixels.pixel_arcsec * const.ARCSEC) ** 2
     img = I * omega_pix / const.JY
+    # the disc centre in pixel index units (column index grows west = -RA)
+    cx = (n - 1) / 2.0 - dx_arcsec / pixels.pixel_arcsec
+    cy = (n - 1) / 2.0 + dy_arcsec / pixels.pixel_arcsec
     if centre_quadrature:
         f_c = _centre_flux(profile, spiral, nu, kappa, sub_cm, distance_pc, incl_deg, dust_to_gas=dust_to_gas,
                            t_irr=t_irr, star=star, t_scale=t_scale, t_table=t_table)
-        cx = (n - 1) / 2.0 - dx_arcsec / pixels.pixel_arcsec
-        cy = (n - 1) / 2.0 + dy_arcsec / pixels.pixel_arcsec
         img = splat_quadratic(img, cx, cy, f_c)
     if star is not None and star_in_image:
         f_star = jnp.pi * (star.rstar_cm / (distance_pc * const.PC)) ** 2 * planck_nu(jnp.asarray(nu), star.teff_k) / const.JY
-        # centre position in pixel index units (column index grows west = -RA)
-        cx = (n - 1) / 2.0 - dx_arcsec / pixels.pixel_arcsec
-        cy = (n - 1) / 2.0 + dy_arcsec / pixels.pixel_arcsec
         x0, y0 = jnp.floor(cx), jnp.floor(cy)
         fx, fy = cx - x0, cy - y0
         ix, iy = x0.astype(jnp.int32), y0.astype(jnp.int32)
