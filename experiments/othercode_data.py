@@ -20,7 +20,8 @@ Four steps, each in its own environment (none of the other codes is a dependency
 How to build the other codes (once, outside the repository): Hyperion 0.9.11 from its source
 release on PyPI (`pip download hyperion==0.9.11 --no-binary hyperion --no-deps`; needs gfortran,
 HDF5 with Fortran bindings and an MPI compiler wrapper, e.g. Debian's gfortran, libhdf5-dev,
-mpich); `./configure && make serial` (add -O2 to the FC line of the Makefile), then
+mpich); `./configure && make serial` (add -O2 to the FC line of the Makefile; `make sph_mpi`, with
+-O2 on the FCMPI line, builds the MPI binary that HYPERION_MPI=<processes> runs), then
 `pip install .` of the same tree into a venv with numpy < 2.4, h5py, astropy, and put
 bin/ on PATH (or set HYPERION_BIN). CASA: ../shared/reference/casa/README.md.
 Work files go to $OTHERCODE_WORK (default ./othercode_work, git-ignored).
@@ -54,11 +55,28 @@ C_LIGHT = 2.99792458e10
 CASES = {
     # Hall et al. (2016) Fig. 6.8a disc, star-only heating (as the issue's report), C40-5 220 GHz 1 h.
     "A": dict(mdot_msun_yr=2.8e-7, r_out_au=100.0, m=10, heating="star", freq_ghz=220.0, array="alma.cycle4.5.cfg",
-              time_s=3600.0, integration_s=60.0, dpc=140.0, n_photons=1_000_000, n_ray=20_000_000),
+              time_s=3600.0, integration_s=60.0, dpc=140.0, n_photons=2_000_000, n_ray=20_000_000),
     # The same disc with accretion heating too (viscous dissipation as a distributed source).
+    # NOT MADE (session 13; docs/fit.md, "Case B"): Hyperion's Lucy iterations cannot carry the
+    # dissipation out of this disc's interior (column tau_Planck ~ 1e2-2e3 inside 10 au, midplane
+    # cells tau 0.5-45 across, so its MRW, which needs gamma mean free paths to the nearest wall,
+    # seldom starts), in any setting tried, on 2 MPI processes (n_mpi):
+    #   star + dissipation, A's grid, MRW gamma 2, 1e6 interactions: 130-150 packets/s (serial);
+    #   the same, gamma 1, 1e5 interactions, 2e5 packets x 4: 340-500 packets/s, 1.3 % of packets
+    #     (~40 % of the dissipation's) killed; 20-35 % colder than case A at 12-50 au, where the
+    #     dissipation is negligible (2e5 packets under-sample the star's heating; A has 2e6), face-on
+    #     flux 0.415 Jy against A's 0.480: not usable;
+    #   the dissipation alone with A's converged specific energy as Hyperion's 'additional' energy
+    #     (star_energy_from; the star's absorbed energy per cell is then A's): 18 packets/s with 33 %
+    #     killed on A's grid; 35/s, 13 % with the 8 midplane cells per side merged (merge_midplane);
+    #     50/s, ~10 % with 10 merged and every second wall beyond (theta_stride = 2, below).
+    # A packet killed after 1e5 interactions loses the rest of its residence in the interior, so the
+    # interior would read too cold by an amount not measured. The next try: a diffusion treatment in
+    # the other code (Hyperion's PDA did not finish on 4e5 cells; RADMC-3D's MRW is not available here).
     "B": dict(mdot_msun_yr=2.8e-7, r_out_au=100.0, m=10, heating="star+accretion", freq_ghz=220.0,
-              array="alma.cycle4.5.cfg", time_s=3600.0, integration_s=60.0, dpc=140.0, n_photons=200_000,
-              n_ray=20_000_000, n_iter=5),  # map-source packets random-walk out of tau ~ 1e4: 1.5e3 packets/s
+              array="alma.cycle4.5.cfg", time_s=3600.0, integration_s=60.0, dpc=140.0, n_photons=20_000,
+              n_ray=20_000_000, n_iter=4, mrw_gamma=1.0, max_interactions=100_000, n_mpi=2, star_energy_from="A",
+              merge_midplane=10, theta_stride=2),
     # A smaller, fainter disc (fewer visibilities: the CI case).
     "C": dict(mdot_msun_yr=1e-7, r_out_au=60.0, m=6, heating="star", freq_ghz=345.0, array="alma.cycle4.4.cfg",
               time_s=1200.0, integration_s=60.0, dpc=140.0, n_photons=4_000_000, n_iter=6, n_ray=10_000_000),
@@ -67,7 +85,15 @@ CASES = {
     "D": dict(mdot_msun_yr=1e-7, r_out_au=60.0, m=6, heating="star", freq_ghz=345.0, array="alma.cycle4.4.cfg",
               time_s=1200.0, integration_s=60.0, dpc=140.0, n_photons=4_000_000, n_iter=6, n_ray=10_000_000,
               preset="hall2016"),
+    # A fourth star-heated dataset for the calibration (session 13): a colder, less massive disc
+    # than A (Mdot 5e-8, 80 au), m = 8, C40-5 at 230 GHz for 30 min; the packets of C and D.
+    "E": dict(mdot_msun_yr=5e-8, r_out_au=80.0, m=8, heating="star", freq_ghz=230.0, array="alma.cycle4.5.cfg",
+              time_s=1800.0, integration_s=60.0, dpc=140.0, n_photons=4_000_000, n_iter=6, n_ray=10_000_000,
+              n_mpi=2),
 }
+# Hyperion's run settings (not the density's): taken from CASES as it is now by steps hyperion and pack
+RUN_SETTINGS = ("n_photons", "n_iter", "mrw_gamma", "max_interactions", "n_mpi", "star_energy_from")
+# (merge_midplane is the density's: step inputs reads it from CASES)
 STAR = dict(mass_msun=1.0, radius_rsun=2.325, teff_k=4350.0)  # sgdisc's default star (Hall et al. 2016)
 N_PIX = 256
 
@@ -104,6 +130,12 @@ def step_inputs(case: str) -> None:
     dpsi = np.concatenate([[0.0], dpsi])
     t_lo = np.pi / 2 - dpsi[::-1]
     theta_w = np.concatenate([[0.0], t_lo, (np.pi / 2 + dpsi)[1:], [np.pi]])
+    k, stride = int(c.get("merge_midplane", 0)), int(c.get("theta_stride", 1))
+    if k > 1 or stride > 1:  # coarser theta cells (for the MRW; CASES["B"]): a subset of the walls
+        mid = theta_w.size // 2  # the wall at pi/2
+        south = list(range(mid + max(k, 1), theta_w.size - 1, stride)) + [theta_w.size - 1]
+        keep = sorted({2 * mid - j for j in south} | {mid} | set(south))
+        theta_w = theta_w[keep]
     n_phi = 12 * int(c["m"])
     phi_w = np.linspace(0.0, 2 * np.pi, n_phi + 1)
     grid = SphericalGrid(r_walls=r_w, theta_walls=theta_w, phi_walls=phi_w, mirror=False)
@@ -198,6 +230,57 @@ def _fill_columns(q, unreached):
     return q
 
 
+def _star_specific_energy(case: str, d: dict, rho_h) -> np.ndarray:
+    """Case ``case``'s final Lucy specific energy on this case's grid (Hyperion's order): its
+    unreached dusty cells filled from their column as for its image, and, where this grid merges
+    that case's midplane theta cells, their mass-weighted mean (the absorbed energy conserved).
+    The case must have the same r and phi walls, theta walls that include these, and the same
+    density in the cells the grids share."""
+    from hyperion.model import ModelOutput
+
+    src = case_dir(case)
+    ds = np.load(src / "inputs.npz")
+    for k in ("r_walls", "phi_walls"):
+        if not np.array_equal(ds[k], d[k]):
+            raise ValueError(f"star_energy_from = {case!r}: its {k} differs from this case's")
+    tw_s, tw = ds["theta_walls"], d["theta_walls"]
+    idx = np.array([int(np.argmin(np.abs(tw_s - t))) for t in tw])  # the same walls, to rounding
+    if not np.allclose(tw_s[idx], tw, rtol=0, atol=1e-12):
+        raise ValueError(f"star_energy_from = {case!r}: this case's theta walls are not a subset of its")
+    q = ModelOutput(str(src / "temp.rtout")).get_quantities()
+    se = q["specific_energy"].array
+    se = np.array(se[0] if isinstance(se, list) else se, dtype=np.float64)
+    se = _fill_columns(se, _unreached(se, _to_hyp(ds["rho_dust"]))).transpose(2, 1, 0)[1:]  # sgdisc's order
+    mass = ds["rho_dust"] * ds["volumes"]
+    out = np.zeros(d["rho_dust"].shape)
+    for j in range(tw.size - 1):
+        sl = slice(idx[j], idx[j + 1])
+        if idx[j + 1] - idx[j] == 1 and not np.allclose(ds["rho_dust"][:, sl][:, 0], d["rho_dust"][:, j], rtol=1e-9,
+                                                          atol=0):
+            raise ValueError(f"star_energy_from = {case!r}: the density differs in theta cell {j}")
+        m_j = mass[:, sl].sum(axis=1)
+        out[:, j] = np.where(m_j > 0, (se[:, sl] * mass[:, sl]).sum(axis=1) / np.maximum(m_j, 1e-300), 0.0)
+    return _to_hyp(out)
+
+
+def _log_wall_s(log) -> float:
+    """Wall seconds between Hyperion's 'Started on' and 'Ended on' lines (same day)."""
+    import re
+
+    t = [re.search(r"at (\d+):(\d+):(\d+)", ln) for ln in pathlib.Path(log).read_text().splitlines()
+         if ln.strip().startswith(("Started on", "Ended on"))]
+    (h0, m0, s0), (h1, m1, s1) = (tuple(int(x) for x in g.groups()) for g in (t[0], t[-1]))
+    return float((h1 - h0) * 3600 + (m1 - m0) * 60 + (s1 - s0)) % 86400.0
+
+
+def _count_killed(log):
+    """Packets Hyperion killed for exceeding the maximum number of interactions (its log warnings)."""
+    try:
+        return sum("maximum number of interactions" in ln for ln in pathlib.Path(log).read_text().splitlines())
+    except OSError:
+        return -1
+
+
 def _run_hyperion(model, wd, name):
     """Write ``name``.rtin, run Hyperion (log in ``name``.log), return (ModelOutput, wall seconds)."""
     from hyperion.model import ModelOutput
@@ -205,11 +288,13 @@ def _run_hyperion(model, wd, name):
     model.set_copy_input(False)
     model.write(str(wd / f"{name}.rtin"), overwrite=True)
     t0 = time.perf_counter()
-    model.run(str(wd / f"{name}.rtout"), logfile=str(wd / f"{name}.log"), mpi=False, overwrite=True)
+    n_mpi = int(os.environ.get("HYPERION_MPI", "0"))  # processes for Hyperion's MPI build (hyperion_sph_mpi)
+    model.run(str(wd / f"{name}.rtout"), logfile=str(wd / f"{name}.log"), mpi=n_mpi > 1, n_processes=max(n_mpi, 1),
+              overwrite=True)
     return ModelOutput(str(wd / f"{name}.rtout")), time.perf_counter() - t0
 
 
-def step_hyperion(case: str) -> None:
+def step_hyperion(case: str, reuse: bool = False) -> None:
     """Hyperion's part. Run 1: Lucy iterations with the modified random walk and the PDA for the
     temperatures (isotropic scattering with the reduced albedo), from the star (a point source)
     and, for 'accretion' cases, the viscous dissipation as map sources binned by temperature.
@@ -227,7 +312,9 @@ def step_hyperion(case: str) -> None:
     # the packet budget is Hyperion's setting, not the density's: take it from CASES as it is now
     # (case D was remade with 4e6 packets x 6 iterations: the Lucy differences reach their noise
     # level by iteration 6, and the unreached interior shrinks only with packets per iteration)
-    c.update({k: CASES[case][k] for k in ("n_photons", "n_iter") if k in CASES[case]})
+    c.update({k: CASES[case][k] for k in RUN_SETTINGS if k in CASES[case]})
+    if os.environ.get("HYPERION_MPI") is None and c.get("n_mpi", 1) > 1:
+        os.environ["HYPERION_MPI"] = str(int(c["n_mpi"]))
     st = json.loads(str(d["star"]))
     _hyperion_dust(wd / "dust_sca.hdf5", d, True)
     _hyperion_dust(wd / "dust_abs.hdf5", d, False)
@@ -235,9 +322,14 @@ def step_hyperion(case: str) -> None:
 
     m = Model()
     m.set_spherical_polar_grid(_hyp_r_walls(d["r_walls"]), d["theta_walls"], d["phi_walls"])
-    m.add_density_grid(rho, str(wd / "dust_sca.hdf5"))
-    lum = 4 * np.pi * (st["radius_rsun"] * RSUN) ** 2 * 5.670374419e-5 * st["teff_k"] ** 4
-    m.add_point_source(luminosity=lum, temperature=st["teff_k"], position=(0.0, 0.0, 0.0))
+    star_from = c.get("star_energy_from")
+    if star_from:  # the star's heating: that case's converged specific energy, added at every iteration
+        m.add_density_grid(rho, str(wd / "dust_sca.hdf5"), specific_energy=_star_specific_energy(star_from, d, rho))
+        m.set_specific_energy_type("additional")
+    else:
+        m.add_density_grid(rho, str(wd / "dust_sca.hdf5"))
+        lum = 4 * np.pi * (st["radius_rsun"] * RSUN) ** 2 * 5.670374419e-5 * st["teff_k"] ** 4
+        m.add_point_source(luminosity=lum, temperature=st["teff_k"], position=(0.0, 0.0, 0.0))
     n_map = 0
     if "accretion" in c["heating"]:
         lcell = d["q_acc_per_g"] * d["rho_dust"] * d["volumes"]
@@ -254,11 +346,27 @@ def step_hyperion(case: str) -> None:
             n_map += 1
     m.set_n_initial_iterations(int(c.get("n_iter", 10)))
     m.set_convergence(True, percentile=99.0, absolute=2.0, relative=1.02)
-    m.set_mrw(True, gamma=2.0)
+    m.set_mrw(True, gamma=float(c.get("mrw_gamma", 2.0)))
+    m.set_max_interactions(int(c.get("max_interactions", 1_000_000)))
     m.set_pda(False)  # Hyperion's iterative PDA does not finish on 4e5+ cells in reasonable time
     m.set_n_photons(initial=int(c["n_photons"]), imaging=0)
-    out, t_mc = _run_hyperion(m, wd, "temp")
+    m.conf.output.output_specific_energy = "all"  # every Lucy iteration, for the convergence record
+    if reuse and (wd / "temp.rtout").exists():  # a finished run 1 (its log has the wall time)
+        from hyperion.model import ModelOutput
+
+        out, t_mc = ModelOutput(str(wd / "temp.rtout")), _log_wall_s(wd / "temp.log")
+    else:
+        out, t_mc = _run_hyperion(m, wd, "temp")
     q = out.get_quantities()
+    import h5py
+
+    with h5py.File(wd / "temp.rtout", "r") as f:  # Lucy iterations written: iteration_00001 ...
+        n_done = max(int(k.split("_")[1]) for k in f.keys() if k.startswith("iteration_"))
+    t_prev = None
+    if n_done >= 2:
+        qp = out.get_quantities(iteration=n_done - 2)  # 0-based: the one before the last
+        tp = qp["temperature"].array
+        t_prev = np.asarray(tp[0] if isinstance(tp, list) else tp, dtype=np.float64).transpose(2, 1, 0)[1:]
     se = q["specific_energy"].array[0] if isinstance(q["specific_energy"].array, list) else q["specific_energy"].array
     temp = q["temperature"].array[0] if isinstance(q["temperature"].array, list) else q["temperature"].array
 
@@ -292,7 +400,10 @@ def step_hyperion(case: str) -> None:
     np.savez(wd / "hyperion.npz", jy_per_pixel=jy_px, pixel_au=2 * half / N_PIX / AU,
              temperature=np.asarray(temp).transpose(2, 1, 0)[1:], lam_um=lam_obs, t_mc_s=t_mc, t_image_s=t_im,
              n_map_sources=n_map, n_unreached_filled=n_filled, n_cells_with_dust=int((rho_h > 0).sum()),
-             n_photons=int(c["n_photons"]), n_iter=int(c.get("n_iter", 10)))
+             n_photons=int(c["n_photons"]), n_iter=int(c.get("n_iter", 10)),
+             mrw_gamma=float(c.get("mrw_gamma", 2.0)), max_interactions=int(c.get("max_interactions", 1_000_000)),
+             n_killed=_count_killed(wd / "temp.log"), n_iter_done=n_done,
+             temperature_prev=t_prev if t_prev is not None else np.zeros(0))
     _write_sky_fits(wd / "sky.fits", jy_px, 2 * half / N_PIX / AU, c["dpc"], c["freq_ghz"])
     print(f"case {case}: Hyperion MC {t_mc:.0f} s ({n_map} map sources; {n_filled} of {int((rho_h > 0).sum())} "
           f"dusty cells unreached, filled from their column), image {t_im:.0f} s; "
@@ -396,6 +507,19 @@ def step_casa(case: str) -> None:
 
 
 # ------------------------------------------------------------------------------------- step 4
+def _convergence(h, rho, vol):
+    """How far Lucy's iteration had converged: the last two iterations' temperatures in dusty
+    cells (|dT|/T median and 90th percentile; the mass-weighted mean T ratio), or None."""
+    if "temperature_prev" not in h.files or h["temperature_prev"].size == 0:
+        return None
+    T, Tp = h["temperature"], h["temperature_prev"]
+    ok = (rho > 0) & (Tp > 0) & (T > 0)
+    rel = np.abs(T[ok] / Tp[ok] - 1.0)
+    w = (rho * vol)[ok]
+    return {"median_abs_rel_change": float(np.median(rel)), "p90_abs_rel_change": float(np.quantile(rel, 0.9)),
+            "mass_weighted_mean_t_ratio": float(np.sum(w * T[ok]) / np.sum(w * Tp[ok]))}
+
+
 def step_pack(case: str) -> None:
     """Copy the products into tests/data/othercode/case_<X>/: CASA's noisy visibilities (vis.uvfits)
     and tclean image (tclean.fits), Hyperion's sky model (sky.fits, Jy/pixel), Hyperion's midplane
@@ -407,6 +531,7 @@ def step_pack(case: str) -> None:
     d = np.load(wd / "inputs.npz")
     h = np.load(wd / "hyperion.npz")
     c = json.loads(str(d["case"]))
+    c.update({k: CASES[case][k] for k in RUN_SETTINGS if k in CASES[case]})
     c.update({k: int(h[k]) for k in ("n_photons", "n_iter") if k in h.files})  # as Hyperion ran
     casa = json.loads((wd / "casa.json").read_text())
     for f in ("vis.uvfits", "tclean.fits", "sky.fits"):
@@ -432,7 +557,16 @@ def step_pack(case: str) -> None:
                  grid=dict(n_r=int(d["r_walls"].size - 1), n_theta=int(n_t), n_phi=int(d["phi_walls"].size - 1)),
                  l_acc_lsun=float(d["l_acc"]) / LSUN,
                  hyperion=dict(version="0.9.11", n_photons_per_iteration=int(c["n_photons"]), n_raytracing_dust=c["n_ray"],
-                               mrw=True, pda=False, max_iterations=int(c.get("n_iter", 10)), convergence="99th percentile, 2x abs, 1.02 rel",
+                               mrw=True, pda=False, mrw_gamma=float(h["mrw_gamma"]) if "mrw_gamma" in h.files else 2.0,
+                               max_interactions=int(h["max_interactions"]) if "max_interactions" in h.files else 1_000_000,
+                               mpi_processes=int(c.get("n_mpi", 1)),
+                               star_heating=(f"case {c['star_energy_from']}'s converged specific energy, Hyperion's "
+                                             "'additional' specific energy (added at every Lucy iteration); the "
+                                             "iterations' packets are the dissipation's") if c.get("star_energy_from")
+                               else "point source, in every Lucy iteration",
+                               n_lucy_iterations_run=int(h["n_iter_done"]) if "n_iter_done" in h.files else None,
+                               last_two_iterations=_convergence(h, d["rho_dust"], d["volumes"]),
+                               n_packets_killed_max_interactions=int(h["n_killed"]) if "n_killed" in h.files else None, max_iterations=int(c.get("n_iter", 10)), convergence="99th percentile, 2x abs, 1.02 rel",
                                scattering_for_temperatures="isotropic, ksca (1 - g)",
                                image="monochromatic ray tracing, absorption-only dust, 256 px",
                                t_mc_s=float(h["t_mc_s"]), t_image_s=float(h["t_image_s"]),
@@ -449,5 +583,9 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("step", choices=["inputs", "hyperion", "sky", "casa", "pack"])
     ap.add_argument("--case", default="A", choices=sorted(CASES))
+    ap.add_argument("--reuse", action="store_true", help="hyperion: reuse a finished temperature run (temp.rtout)")
     a = ap.parse_args()
-    globals()[f"step_{a.step}"](a.case)
+    if a.step == "hyperion":
+        step_hyperion(a.case, reuse=a.reuse)
+    else:
+        globals()[f"step_{a.step}"](a.case)

@@ -253,6 +253,20 @@ def emission_temperature_table(grid, rho_dust, temperature, kappa_abs: float, fr
     return r[ok], t_em[ok]
 
 
+def loop_grid_cells(model, p: dict, m, grid_kwargs: Optional[dict] = None) -> int:
+    """Cells of the grid :func:`full_model_image` would build at physical parameters p and m
+    (``sgdisc.grid.choose_grid`` on the model's profile), without building it: for the plan
+    (``sgdisc.plan.plan_fit``) before the loop runs. Give p with R_out at its upper bound for a
+    bound over the loop."""
+    from .grid import choose_grid
+
+    q = _face_on({k: jnp.asarray(v, jnp.float64) for k, v in p.items()})
+    prof = jax.tree_util.tree_map(lambda a: np.asarray(a) if isinstance(a, jax.Array) else a, model.profile(q))
+    sp = model.spiral(m)
+    g = choose_grid(prof, m=float(np.asarray(sp.m)), b=float(np.asarray(sp.b)), **(grid_kwargs or {}))
+    return int(np.prod(g.shape))
+
+
 def full_model_image(model, p: dict, m, *, key, n_packets: int = 200_000, temperature: str = "mcrt-2d",
                      accretion_heating=True, n_dust: int = 1, oversample: int = 3, grid_kwargs: Optional[dict] = None,
                      want_t_table: bool = True) -> FullImage:

@@ -52,6 +52,15 @@ B_PER_REALISATION_PIXEL = 8 * 1.5
 # uv mode (or auto): per realisation and pixel of the 2 npix image grid; the default scene (auto -> uv,
 # 1152^2, 300 realisations): +1.3 GB above the other stages, ~3.2 B
 B_PER_REALISATION_PIXEL_UV = 4.0
+# The Monte Carlo outer loop of ``sgdisc fit`` (fit.temperature = "monte-carlo"), from the whole
+# command on the other codes' data (experiments/othercode_cli.py, session 12, 1e5 packets): peak
+# resident memory 5.07 GiB with a 674 000-cell full model (case A), 3.42 and 3.55 GiB with 223 000
+# and 221 000 cells (C, D), i.e. ~3.9 kB per cell above ~2.9 GB (the thin fit, its compiled
+# programs, the stack). The bound: 3.0 GB + 4.5 kB per cell. Its time per iteration (the full
+# model took 52-57 s on A and 26-36 s on C and D): ~2 s + packets x S_PER_PACKET + 6e-5 s per cell.
+BYTES_MC_LOOP = 3.0e9
+B_PER_CELL_MC_LOOP = 4.5e3
+S_PER_CELL_MC_LOOP = 6e-5
 S_PER_PACKET = 1.5e-4  # mcrt: 1e6 packets ~ 2.5 min on 2 cores (fidelity.MC_MAX_PACKETS note; 6 s on RADMC's disc)
 S_PER_SUBPIXEL_FREQ = 5e-8
 S_PER_RAY_FREQ = 2e-6  # 3D ray trace: per ray and frequency (~100-300 cells crossed)
@@ -353,18 +362,39 @@ def plan_disc_cli(n_discs: int, n_radii: int, limits: Limits | None = None) -> P
     return check_plan(Plan((st,), limits))
 
 
-def plan_fit(npix: int, n_sub: int = 3, n_free: int = 6, n_data: int = 0, limits: Limits | None = None) -> Plan:
+def plan_fit(npix: int, n_sub: int = 3, n_free: int = 6, n_data: int = 0, limits: Limits | None = None, *,
+             mc_cells: int = 0, mc_packets: int = 0, mc_outer: int = 0) -> Plan:
     """``sgdisc fit``: the thin-disc model on (npix n_sub)^2 sub-pixels, differentiated forward in
     each free parameter (Levenberg-Marquardt's Jacobian): ~30 float64 intermediates per sub-pixel
     and tangent, plus the Jacobian (n_data x n_free). A 1024^2 image, n_sub 3, 6 free parameters:
-    ~16 GiB (the issue-14 run grew to 17 GB before it was killed)."""
+    ~16 GiB (the issue-14 run grew to 17 GB before it was killed).
+
+    With ``mc_outer`` > 0, the Monte Carlo outer loop too (``sgdisc.fit_mc``): each of at most
+    mc_outer iterations builds the full model on ``mc_cells`` cells (``fit_mc.loop_grid_cells``)
+    and runs ``mc_packets`` packets; memory BYTES_MC_LOOP + B_PER_CELL_MC_LOOP per cell beside the
+    thin fit, time ~2 s + packets S_PER_PACKET + cells S_PER_CELL_MC_LOOP per iteration (the
+    measured runs above). A refusal names fit.temperature where the loop's memory is over the
+    limit, fit.mc_packets or fit.mc_outer where its time is."""
     limits = limits or default_limits()
     sub = (float(npix) * n_sub) ** 2
     b = sub * 8 * 30 * (n_free + 1) + float(n_data) * (n_free + 2) * 8
     st = StagePlan("fit", {"npix": int(npix), "n_sub": int(n_sub), "free": int(n_free), "data": int(n_data)}, b,
                    1.0 + sub * (n_free + 1) * 2e-7 * 200, "fit.n_sub",
                    f"model {npix}^2 x {n_sub}^2 sub-pixels x {n_free} free parameters")
-    return check_plan(Plan((st,), limits))
+    stages = [st]
+    if mc_outer:
+        cells, n_ph, n_it = float(mc_cells), float(mc_packets), int(mc_outer)
+        b_loop = BYTES_MC_LOOP - BASE_BYTES + cells * B_PER_CELL_MC_LOOP + b
+        t_packets, t_cells = n_ph * S_PER_PACKET, cells * S_PER_CELL_MC_LOOP
+        t_loop = n_it * (2.0 + t_packets + t_cells + st.time_s / 10)  # a refit: ~1/10 of a fit's steps
+        # the loop's stage holds the thin fit's too: name the thin fit's key where that alone is over
+        key = ("fit.n_sub" if BASE_BYTES + b > limits.max_bytes else
+               "fit.temperature" if BASE_BYTES + b_loop > limits.max_bytes else
+               "fit.mc_packets" if t_packets >= t_cells else "fit.mc_outer")
+        stages.append(StagePlan("mc_loop", {"cells": int(cells), "packets": int(n_ph), "iterations": n_it}, b_loop,
+                                t_loop, key, f"Monte Carlo outer loop: <= {n_it} x {n_ph:.3g} packets on a "
+                                             f"{cells:.3g}-cell full model"))
+    return check_plan(Plan(tuple(stages), limits))
 
 
 def plan_scan_grid(n_points: int, n_axes: int, n_quantities: int, chunk_size: int,

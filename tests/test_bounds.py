@@ -151,6 +151,17 @@ def test_plan_refuses_with_the_key_the_estimate_and_the_limit():
         plan.plan_disc_cli(1, 10**9, plan.Limits(2**30, 1e9))
     with pytest.raises(ValueError, match=r"^fit\.n_sub: .*1024\^2"):  # issue 14: a 1024^2 fit grew to 17 GB
         plan.plan_fit(1024, 3, 6, 1024**2, plan.Limits(8 * 2**30, 1e9))
+    # the Monte Carlo loop: 5e6 cells need 3 GB + 22 GB; 1e9 packets x 4 iterations ~7 days
+    with pytest.raises(ValueError, match=r"^fit\.temperature: the mc_loop stage .*5e\+06-cell"):
+        plan.plan_fit(30, 3, 5, 31200, plan.Limits(16 * 2**30, 1e9), mc_cells=5_000_000, mc_packets=100_000, mc_outer=4)
+    with pytest.raises(ValueError, match=r"^fit\.mc_packets: the mc_loop stage would take"):
+        plan.plan_fit(30, 3, 5, 31200, plan.Limits(16 * 2**30, 6 * 3600), mc_cells=300_000, mc_packets=10**9,
+                      mc_outer=4)
+    with pytest.raises(ValueError, match=r"^fit\.n_sub: "):  # the thin fit alone over: its key, not the loop's
+        plan.plan_fit(1024, 3, 6, 1024**2, plan.Limits(8 * 2**30, 1e9), mc_cells=300_000, mc_packets=100_000, mc_outer=4)
+    ok = plan.plan_fit(30, 3, 5, 31200, plan.Limits(16 * 2**30, 6 * 3600), mc_cells=300_000, mc_packets=100_000,
+                       mc_outer=4)
+    assert ok.stages[1].name == "mc_loop" and ok.peak_bytes > plan.BYTES_MC_LOOP
     with pytest.raises(ValueError, match=r"^axes: .*3e\+10 points"):  # the 3 x 1e5 x 1e5 scan grid
         plan.plan_scan_grid(3 * 10**10, 3, 8, 64, plan.Limits(16 * 2**30, 1e9))
 

@@ -100,3 +100,50 @@ def test_case_d_is_case_c_scene_with_the_hall2016_density():
     assert np.median(data.sigma) == pytest.approx(truth["casa"]["sigma_vis_jy"] / math.sqrt(2), rel=0.02)
     # another density than case C's (the two presets' discs differ in dust mass by ~15 %)
     assert abs(truth["dust"]["mass_msun"] / tc["dust"]["mass_msun"] - 1.0) > 0.05
+
+
+def test_the_plan_bounds_the_measured_monte_carlo_loop_and_refuses_before_fitting(tmp_path, capsys):
+    """The fit's plan with the Monte Carlo loop (sgdisc.plan.plan_fit, mc_*): on every committed
+    whole-command run of experiments/othercode_cli.py the planned peak (the full model's cells from
+    fit_mc.loop_grid_cells at that run's scene, R_out at its upper bound) is at least the measured
+    peak resident memory and within 2x of it (case C's runs peaked at 2.4-3.4 GiB on the same
+    cells: the session-11 code and loops of 1-3 iterations the lower); and `sgdisc fit` on case C's CASA visibilities
+    refuses a loop of 1e9 packets per iteration in one line naming fit.mc_packets, and a loop over
+    a 2 GiB memory limit naming fit.temperature, before the thin fit starts."""
+    import sys
+
+    from sgdisc import cli, fit_mc, plan
+
+    sys.path.insert(0, str(DATA.parents[2] / "experiments"))
+    from othercode_cli import scene_toml
+    from sgdisc.cli import fit as cli_fit
+
+    rows = json.loads((DATA.parents[2] / "experiments" / "othercode_cli.json").read_text())
+    cells = {}
+    for r in rows:
+        d, truth = _case(r["case"])
+        cfgp = tmp_path / f"{r['case']}_{r['preset']}.toml"
+        cfgp.write_text(scene_toml(truth, r["preset"], r["packets"], r["outer"], r["starts"], r["correction"],
+                                   r.get("n_sub", 3)))
+        cfg, opts = cli_fit.load_fit_config(cfgp)
+        data = fit.read_vis_data(d / "vis.uvfits")
+        prob = cli_fit.build_problem(cfg, opts, data)
+        p_hi = {**{n: float(v) for n, v in prob.params(prob.z_init).items()},
+                "r_out_au": float(prob.specs["r_out_au"].hi)}
+        key = (r["case"], r["preset"])
+        if key not in cells:
+            cells[key] = fit_mc.loop_grid_cells(prob.model, p_hi, int(truth["m"]))
+        pl = plan.plan_fit(prob.model.grid.npix, prob.model.grid.n_sub, len(prob.free), prob.n_data,
+                           plan.Limits(1e15, 1e15), mc_cells=cells[key], mc_packets=r["packets"], mc_outer=r["outer"])
+        measured = r["peak_rss_gb"] * 2**30
+        assert measured <= pl.peak_bytes <= 2.0 * measured, (key, r.get("n_sub"), measured / 2**30, pl.peak_bytes / 2**30)
+    d, truth = _case("C")
+    for extra, flags, key in (("mc_packets = 1000000000", [], "fit.mc_packets"),
+                              ("mc_packets = 100000", ["--max-memory-gb", "2"], "fit.temperature")):
+        cfgp = tmp_path / "refuse.toml"
+        cfgp.write_text(scene_toml(truth, "physical", 100_000, 4, 2).replace("mc_packets = 100000", extra))
+        rc = cli.main(["fit", "--uv", str(d / "vis.uvfits"), "--config", str(cfgp), "--out", str(tmp_path / "f"), *flags])
+        err = capsys.readouterr().err
+        assert rc == 2 and f"{key}: the mc_loop stage" in err, err
+        assert not (tmp_path / "f").exists()
+
