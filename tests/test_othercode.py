@@ -45,11 +45,12 @@ def _problem(d, truth, free, preset="physical", n_sub=3):
     return fit.FitProblem(model, data, free=tuple(free), init=init, specs=specs), data
 
 
-def test_casa_uvfits_of_the_hyperion_disc_reads_with_casa_noise():
+@pytest.mark.parametrize("case", ["A", "C", "D", "E"])
+def test_casa_uvfits_of_the_hyperion_disc_reads_with_casa_noise(case):
     """The CASA export reads as sgdisc visibilities: the frequency and row count of truth.json,
     per-visibility sigma equal to CASA's SIGMA column (the radiometer noise of tsys-atm), and the
     zero-spacing amplitude within the resolved-out fraction of Hyperion's total flux."""
-    d, truth = _case("C")
+    d, truth = _case(case)
     data = fit.read_vis_data(d / "vis.uvfits")
     assert data.freq_ghz == pytest.approx(truth["freq_ghz"], rel=1e-6)
     assert data.u.size == truth["casa"]["n_rows"]
