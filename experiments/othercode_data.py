@@ -90,6 +90,10 @@ CASES = {
     "E": dict(mdot_msun_yr=5e-8, r_out_au=80.0, m=8, heating="star", freq_ghz=230.0, array="alma.cycle4.5.cfg",
               time_s=1800.0, integration_s=60.0, dpc=140.0, n_photons=4_000_000, n_iter=6, n_ray=10_000_000,
               n_mpi=2),
+    # Case E's scene with the hall2016 preset's density (a second dataset for that preset; cf. D).
+    "F": dict(mdot_msun_yr=5e-8, r_out_au=80.0, m=8, heating="star", freq_ghz=230.0, array="alma.cycle4.5.cfg",
+              time_s=1800.0, integration_s=60.0, dpc=140.0, n_photons=4_000_000, n_iter=6, n_ray=10_000_000,
+              n_mpi=2, preset="hall2016"),
 }
 # Hyperion's run settings (not the density's): taken from CASES as it is now by steps hyperion and pack
 RUN_SETTINGS = ("n_photons", "n_iter", "mrw_gamma", "max_interactions", "n_mpi", "star_energy_from")

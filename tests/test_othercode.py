@@ -45,7 +45,7 @@ def _problem(d, truth, free, preset="physical", n_sub=3):
     return fit.FitProblem(model, data, free=tuple(free), init=init, specs=specs), data
 
 
-@pytest.mark.parametrize("case", ["A", "C", "D", "E"])
+@pytest.mark.parametrize("case", ["A", "C", "D", "E", "F"])
 def test_casa_uvfits_of_the_hyperion_disc_reads_with_casa_noise(case):
     """The CASA export reads as sgdisc visibilities: the frequency and row count of truth.json,
     per-visibility sigma equal to CASA's SIGMA column (the radiometer noise of tsys-atm), and the
@@ -85,12 +85,14 @@ def test_fit_to_hyperion_casa_data_recovers_r_out_and_says_the_fit_is_poor():
     assert abs(dlog) > 10 * b.errors["log_mdot"]
 
 
-def test_case_d_is_case_c_scene_with_the_hall2016_density():
-    """Case D (the preset systematic's other direction) is case C's scene, heating and observation
-    with the hall2016 preset's density: truth.json says hall2016 and matches case C in every scene
-    setting, and its CASA UVFITS reads at the observing frequency with case C's row count."""
-    d, truth = _case("D")
-    _, tc = _case("C")
+@pytest.mark.parametrize("case, twin", [("D", "C"), ("F", "E")])
+def test_hall2016_cases_are_their_twins_scene_with_the_hall2016_density(case, twin):
+    """Cases D and F (the preset systematic's other direction) are cases C's and E's scene, heating
+    and observation with the hall2016 preset's density: truth.json says hall2016 and matches the
+    twin in every scene setting, and its CASA UVFITS reads at the observing frequency with the
+    twin's row count."""
+    d, truth = _case(case)
+    _, tc = _case(twin)
     assert truth["preset"] == "hall2016" and tc["preset"] == "physical"
     for k in ("mdot_msun_yr", "r_out_au", "m", "dpc", "freq_ghz", "heating", "incl_deg", "star", "grid"):
         assert truth[k] == tc[k], k
@@ -99,7 +101,7 @@ def test_case_d_is_case_c_scene_with_the_hall2016_density():
     assert data.freq_ghz == pytest.approx(truth["freq_ghz"], rel=1e-6)
     assert data.u.size == truth["casa"]["n_rows"] == tc["casa"]["n_rows"]
     assert np.median(data.sigma) == pytest.approx(truth["casa"]["sigma_vis_jy"] / math.sqrt(2), rel=0.02)
-    # another density than case C's (the two presets' discs differ in dust mass by ~15 %)
+    # another density than the twin's (the two presets' discs differ in dust mass by 11-15 %)
     assert abs(truth["dust"]["mass_msun"] / tc["dust"]["mass_msun"] - 1.0) > 0.05
 
 
