@@ -253,13 +253,17 @@ def emission_temperature_table(grid, rho_dust, temperature, kappa_abs: float, fr
     return r[ok], t_em[ok]
 
 
-def loop_grid_cells(model, p: dict, m, grid_kwargs: Optional[dict] = None) -> int:
-    """Cells of the grid :func:`full_model_image` would build at physical parameters p and m
-    (``sgdisc.grid.choose_grid`` on the model's profile), without building it: for the plan
-    (``sgdisc.plan.plan_fit``) before the loop runs. Give p with R_out at its upper bound for a
-    bound over the loop."""
+def loop_grid_cells(problem, m, grid_kwargs: Optional[dict] = None) -> int:
+    """A bound on the cells of the grid :func:`full_model_image` builds during the loop on
+    ``problem`` (a :class:`sgdisc.fit.FitProblem`) at arm number m: ``sgdisc.grid.choose_grid``
+    on the model's profile at the start, R_out at its upper bound where it is free; nothing is
+    built. For the plan (``sgdisc.plan.plan_fit``) before the loop runs."""
     from .grid import choose_grid
 
+    p = {n: float(v) for n, v in problem.params(problem.z_init).items()}
+    if "r_out_au" in problem.free:
+        p["r_out_au"] = float(problem.specs["r_out_au"].hi)
+    model = problem.model
     q = _face_on({k: jnp.asarray(v, jnp.float64) for k, v in p.items()})
     prof = jax.tree_util.tree_map(lambda a: np.asarray(a) if isinstance(a, jax.Array) else a, model.profile(q))
     sp = model.spiral(m)

@@ -131,11 +131,9 @@ def test_the_plan_bounds_the_measured_monte_carlo_loop_and_refuses_before_fittin
         cfg, opts = cli_fit.load_fit_config(cfgp)
         data = fit.read_vis_data(d / "vis.uvfits")
         prob = cli_fit.build_problem(cfg, opts, data)
-        p_hi = {**{n: float(v) for n, v in prob.params(prob.z_init).items()},
-                "r_out_au": float(prob.specs["r_out_au"].hi)}
         key = (r["case"], r["preset"])
         if key not in cells:
-            cells[key] = fit_mc.loop_grid_cells(prob.model, p_hi, int(truth["m"]))
+            cells[key] = fit_mc.loop_grid_cells(prob, int(truth["m"]))
         pl = plan.plan_fit(prob.model.grid.npix, prob.model.grid.n_sub, len(prob.free), prob.n_data,
                            plan.Limits(1e15, 1e15), mc_cells=cells[key], mc_packets=r["packets"], mc_outer=r["outer"])
         measured = r["peak_rss_gb"] * 2**30

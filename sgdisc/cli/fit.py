@@ -301,10 +301,7 @@ def run_fit(args) -> int:
     if opts["temperature"] == "monte-carlo":  # the loop's full model, bounded at R_out's upper bound and the largest m
         from .. import fit_mc
 
-        p_hi = {n: float(v) for n, v in prob.params(prob.z_init).items()}
-        if "r_out_au" in prob.free:
-            p_hi["r_out_au"] = float(prob.specs["r_out_au"].hi)
-        mc = dict(mc_cells=fit_mc.loop_grid_cells(prob.model, p_hi, max(opts["m"])), mc_packets=opts["mc_packets"],
+        mc = dict(mc_cells=fit_mc.loop_grid_cells(prob, max(opts["m"])), mc_packets=opts["mc_packets"],
                   mc_outer=opts["mc_outer"])
     plan_fit(prob.model.grid.npix, prob.model.grid.n_sub, len(prob.free), prob.n_data,  # one line over the limit
              limits=default_limits(getattr(args, "max_memory_gb", None)), **mc)
