@@ -35,6 +35,7 @@ import sys
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 FITS = ROOT / "experiments" / "othercode_cli.json"
 TARGET = ROOT / "sgdisc" / "data" / "fit" / "model_discrepancy.json"
+DISC = ROOT / "experiments" / "othercode_discrepancy.json"
 PARAMS = ("log_mdot", "r_out_au")
 
 
@@ -93,14 +94,51 @@ def calibrate(rows: list) -> dict:
     return out
 
 
+def patterns_check(rows: list, disc: dict) -> dict:
+    """The radiative-transfer systematic from the measured brightness errors (sgdisc.fit_mc.discrepancy_shifts;
+    experiments/othercode_discrepancy.py): each dataset's axisymmetric ratio Hyperion / sgdisc full
+    model at the truth, stored as a pattern (`sgdisc fit` redoes its last refit under each and quotes
+    the shifts), and the leave-one-out check of it as an error: for fit i, sigma_i = the rms of the
+    shifts the other datasets' patterns make on it (at its truth), and whether
+    |r_i| <= sqrt(s_i^2 + sigma_i^2). (3 of 5 for log Mdot, as the pooled sigma_model: it is not
+    used as the budget's model term.)"""
+    own = {r["case"]: r for r in rows if r["preset"] == r["truth_preset"] and r.get("error_budget")}
+    pats = {c: {"r_au": [round(x, 4) for x in v["ratio_profile"]["r_au"]],
+                "ratio": [round(x, 5) for x in v["ratio_profile"]["ratio"]], "preset": v["preset"]}
+            for c, v in sorted(disc.items())}
+    out = {"patterns": pats, "datasets": [], "leave_one_out": {}}
+    for name, key, sk in (("log_mdot", "dlog_mdot", "log_mdot"), ("r_out_au", "dr_out_rel", "r_out_rel")):
+        inside, n = 0, 0
+        for c, v in sorted(disc.items()):
+            if c not in own:
+                continue
+            r, s = residuals(own[c], name)
+            others = [x[key] for j, x in v["cross_patterns"].items() if j != c]
+            sig = math.sqrt(sum(x * x for x in others) / len(others)) if others else float("nan")
+            tot = math.sqrt(s * s + sig * sig)
+            inside += int(abs(r) <= tot)
+            n += 1
+            out["datasets"].append({"case": c, "preset": v["preset"], "parameter": name, "residual": r, "loop_sigma": s,
+                                    "sigma_patterns_without_it": sig, "own_pattern_shift": v["cross_patterns"][c][key],
+                                    "refit_from_truth": v["refit_from_truth"][key],
+                                    "z_leave_one_out": r / tot if tot > 0 else float("nan")})
+        out["leave_one_out"][name] = {"inside_1sigma": inside, "of": n}
+    return out
+
+
 def build() -> dict:
     rows = json.loads(FITS.read_text())
+    image = calibrate([r for r in rows if r.get("correction", "image") == "image" and r.get("n_sub", 3) == 3])
+    if DISC.exists():  # the measured brightness errors (experiments/othercode_discrepancy.py)
+        image["brightness_errors"] = patterns_check(
+            [r for r in rows if r.get("correction", "image") == "image" and r.get("n_sub", 3) == 3],
+            json.loads(DISC.read_text()))
     return {"made_by": "experiments/othercode_calibrate.py",
             "source": "experiments/othercode_cli.json: `sgdisc fit --uv` with the Monte Carlo loop on "
-                      "tests/data/othercode (Hyperion 0.9.11 temperatures and images, CASA 6.7 simobserve)",
+                      "tests/data/othercode (Hyperion 0.9.11 temperatures and images, CASA 6.7 simobserve); "
+                      "experiments/othercode_discrepancy.json: the measured brightness errors at the truth",
             "units": {"log_mdot": "dex", "r_out_au": "fraction of R_out"},
-            "corrections": {"image": calibrate([r for r in rows if r.get("correction", "image") == "image"
-                                                and r.get("n_sub", 3) == 3])}}  # the command's defaults
+            "corrections": {"image": image}}  # the command's defaults
 
 
 def main(argv=None) -> int:
@@ -117,6 +155,17 @@ def main(argv=None) -> int:
     for n in PARAMS:
         lo = c["leave_one_out"][n]
         print(f"sigma_model({n}) = {c['sigma'][n]:.4f}; leave-one-out: {lo['inside_1sigma']} of {lo['of']} inside 1 sigma")
+    be = c.get("brightness_errors")
+    if be:
+        print("the radiative-transfer systematic: sigma from the other datasets' measured brightness errors (quoted by sgdisc fit beside the budget, not in it):")
+        print("case  preset     parameter   fit - truth   loop 1 sigma   sigma (other patterns)   own pattern   z (leave one out)")
+        for d in be["datasets"]:
+            print(f"  {d['case']}   {d['preset']:9s}  {d['parameter']:9s}  {d['residual']:+10.4f}   {d['loop_sigma']:10.4f}"
+                  f"     {d['sigma_patterns_without_it']:10.4f}            {d['own_pattern_shift']:+8.4f}       "
+                  f"{d['z_leave_one_out']:+6.2f}")
+        for n in PARAMS:
+            lo = be["leave_one_out"][n]
+            print(f"  {n}: leave-one-out {lo['inside_1sigma']} of {lo['of']} inside 1 sigma")
     if a.check:
         old = json.loads(TARGET.read_text())
         same = json.dumps(old, sort_keys=True) == json.dumps(doc, sort_keys=True)

@@ -66,6 +66,7 @@ from . import constants as const
 from . import fit as _fit
 
 __all__ = ["DiscFrameCorrection", "FullImage", "OuterIteration", "MCLoopResult", "full_model_image",
+           "disc_frame_correction", "sky_image_as_full_image",
            "thin_reference_image", "thin_sky_no_star", "emission_temperature_table", "fit_with_mc_correction", "CORRECTIONS"]
 
 CORRECTIONS = ("image", "t_table", "both")
@@ -336,6 +337,78 @@ def full_model_image(model, p: dict, m, *, key, n_packets: int = 200_000, temper
                      time.perf_counter() - t1, info)
 
 
+def disc_frame_correction(model, full: FullImage, p: dict, m, oversample: int = 3) -> DiscFrameCorrection:
+    """The loop's correction at theta_k = p: D = full(theta_k) - thin(theta_k) in the disc frame,
+    with the resampling term S_k[thin_ref(theta_k)] - thin(theta_k) on the model grid, so that at
+    theta_k thin + D = S_k[full] exactly (S_k: the disc-frame sampler at theta_k). ``model``: the
+    thin model without a sky correction (with the t_table of the 'both' variant, if any)."""
+    t_ref = thin_reference_image(model, p, m, oversample)
+    D = np.asarray(full.image - t_ref, float)
+    l0, m0 = model.centre_offset_arcsec
+    fixed = np.asarray(DiscFrameCorrection(t_ref, float(full.pixel_arcsec)).sky(model.grid, p, model.distance_pc,
+                                                                                l0, m0)) - thin_sky_no_star(model, p, m)
+    return DiscFrameCorrection(D, float(full.pixel_arcsec), fixed)
+
+
+def sky_image_as_full_image(sky, sky_pixel_arcsec: float, model, p: dict, oversample: int = 3,
+                            sub: int = 6) -> FullImage:
+    """Another model's sky image as the loop's ``full`` image: ``sky`` (N, N) [Jy/pixel of
+    ``sky_pixel_arcsec``; column index to the west, row to the north, the phase centre at pixel
+    ((N-1)/2, (N-1)/2), as a sky-model FITS with CRPIX = N/2 + 0.5 and RA increasing to the left]
+    turned into the disc frame of p (face-on only: PA and offsets) on the reference grid (the
+    model's pixels / ``oversample``; each reference pixel the mean of sub x sub bilinear samples).
+    With it, :func:`disc_frame_correction` makes thin + D equal that image at p: e.g. another
+    radiative-transfer code's image of the same disc (experiments/othercode_discrepancy.py)."""
+    from scipy.ndimage import map_coordinates
+
+    sky = np.asarray(sky, float)
+    if sky.ndim != 2 or sky.shape[0] != sky.shape[1]:
+        raise ValueError(f"sky: a square 2D image, got shape {sky.shape}")
+    if abs(float(p["incl_deg"])) > 1e-9:
+        raise ValueError("p.incl_deg: a sky image can be turned into the disc frame only for a face-on disc")
+    ref = _reference_grid(model, oversample)
+    n, px = ref.npix, ref.pixel_arcsec
+    f = (np.arange(n * sub) + 0.5) / sub - n / 2.0
+    Xr, Yr = np.meshgrid(f * px, f * px, indexing="xy")
+    u, v = Yr, -Xr  # the disc-plane point (x, y) = (Y_ref, -X_ref) of each sample [arcsec]
+    pa = np.deg2rad(float(p["pa_deg"]))
+    X = -u * np.sin(pa) - v * np.cos(pa) - float(p["dx_arcsec"])  # rt.thin.sky_to_disc inverted at i = 0
+    Y = u * np.cos(pa) - v * np.sin(pa) + float(p["dy_arcsec"])
+    N = sky.shape[0]
+    col, row = X / sky_pixel_arcsec + (N - 1) / 2.0, Y / sky_pixel_arcsec + (N - 1) / 2.0
+    s = map_coordinates(sky, [row.ravel(), col.ravel()], order=1, mode="constant").reshape(row.shape)
+    img = s.reshape(n, sub, n, sub).mean(axis=(1, 3)) * (px / sky_pixel_arcsec) ** 2
+    return FullImage(img, px, None, None, 0, (), 0.0, 0.0, {"source": "sky image", "flux_jy": float(img.sum())})
+
+
+def discrepancy_shifts(prog, model, full: FullImage, p: dict, m, z, arrs: dict, params: dict, patterns: dict,
+                       solver: str = "lm", rtol: float = 1e-7, atol: float = 1e-7, max_steps: int = 200,
+                       oversample: int = 3) -> dict:
+    """How far this fit moves if the full model carries a measured brightness error.
+
+    patterns: {name: (R_au, ratio)}, the axisymmetric ratio other-code image / sgdisc full model
+    measured at the truth of a calibration dataset (annulus means; experiments/othercode_discrepancy.py,
+    stored in sgdisc/data/fit/model_discrepancy.json). For each, the full image at p times
+    ratio(R) (R the reference pixel's radius in the disc frame [au]; 1 beyond the pattern's last
+    radius, its first value inside its first), its correction D_j, and a refit from z with the
+    shared program: the shift of every free parameter from ``params`` (the refit with D itself).
+    model: the thin model without a sky correction; arrs: the refit's arrays (a t_table kept).
+    Returns {name: {param: shift}} (physical units)."""
+    n = full.image.shape[0]
+    y, x = np.indices(full.image.shape)
+    r_au = np.hypot(x - (n - 1) / 2, y - (n - 1) / 2) * full.pixel_arcsec * model.distance_pc
+    prob = prog.template
+    out = {}
+    for name, (r_j, q_j) in patterns.items():
+        q = np.interp(r_au, np.asarray(r_j, float), np.asarray(q_j, float), right=1.0)
+        cj = disc_frame_correction(model, dataclasses.replace(full, image=np.asarray(full.image * q, float)), p, m,
+                                   oversample)
+        aj = {**arrs, "D": jnp.asarray(cj.image), "fixed": jnp.asarray(cj.sky_fixed)}
+        rj, _, _ = _refit(prog, int(m), np.asarray(z), aj, solver, rtol, atol, max_steps)
+        out[name] = {k: float(rj.best.params[k]) - float(params[k]) for k in prob.free}
+    return out
+
+
 # -------------------------------------------------------------------------------- the loop
 @dataclasses.dataclass(frozen=True)
 class OuterIteration:
@@ -374,6 +447,24 @@ class MCLoopResult:
     correction: str
     mc_cov: Optional[np.ndarray] = None
     stop_reason: str = ""
+    # {pattern name: {param: shift}}: the last refit's move when the full model carries each measured
+    # brightness error (:func:`discrepancy_shifts`); None where not computed
+    discrepancy_shifts: Optional[dict] = None
+
+    def discrepancy_sigma(self) -> Optional[dict]:
+        """The model discrepancy of this fit from ``discrepancy_shifts``: per free parameter the rms
+        of the shifts over the patterns (log_mdot in dex; r_out_au as a fraction of R_out, as
+        :meth:`error_budget` takes it); None where no shifts were computed."""
+        if not self.discrepancy_shifts:
+            return None
+        names = list(self.discrepancy_shifts)
+        out = {}
+        for n in self.problem.free:
+            v = np.array([float(self.discrepancy_shifts[j][n]) for j in names])
+            out[n] = float(np.sqrt(np.mean(v**2)))
+        if "r_out_au" in out:
+            out["r_out_au"] /= float(self.params["r_out_au"])
+        return out
 
     @property
     def params(self) -> dict:
@@ -538,7 +629,8 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
                            n_packets: int = 200_000, n_starts: int = 2, full_image: Optional[Callable] = None,
                            full_kwargs: Optional[dict] = None, oversample: int = 3, fit_kwargs: Optional[dict] = None,
                            initial=None, make_problem: Optional[Callable] = None, tol_log_mdot: float = 0.0,
-                           refit_free: Optional[tuple] = None, log=None) -> MCLoopResult:
+                           refit_free: Optional[tuple] = None, discrepancy_patterns: Optional[dict] = None,
+                           log=None) -> MCLoopResult:
     """Fit ``problem`` (a :class:`sgdisc.fit.FitProblem`) at arm number m with the Monte Carlo
     outer loop (module docstring).
 
@@ -556,7 +648,10 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
     tol_log_mdot: the stopping rule's floor, |Delta log Mdot| < max(sigma_Laplace, tol_log_mdot)
     [dex] (the Laplace sigma omits the Monte Carlo noise of D, which moves Mdot too); refit_free:
     the parameters the refits free (default: problem.free; e.g. ("log_mdot", "r_out_au") holds PA
-    and the offsets at theta_k); log: callable.
+    and the offsets at theta_k); discrepancy_patterns: {name: (R_au, ratio)} measured brightness
+    errors of the full model (:func:`discrepancy_shifts`; the 'image' and 'both' corrections): after
+    the loop, the last refit is redone once per pattern and the shifts are kept
+    (``MCLoopResult.discrepancy_shifts``, ``discrepancy_sigma``); log: callable.
 
     The refits share one compiled program (:class:`_RefitProgram`). A refit is accepted as a step
     of the loop only if its optimiser converged, it did not end above the chi^2 of its start, and,
@@ -610,21 +705,14 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
             tt = fixed_shape_t_table(full.t_table)
             model_k = dataclasses.replace(base, t_table=tt)
             arrs["t_r"], arrs["t_T"] = (jnp.asarray(x) for x in tt)
-        corr = None
+        corr, model_pre = None, model_k  # model_pre: the thin model of this iteration without D
         if correction in ("image", "both"):
             if full.image.shape[0] % oversample or abs(full.pixel_arcsec * oversample - base.grid.pixel_arcsec) > \
                     1e-9 * base.grid.pixel_arcsec:
                 raise ValueError("full_image: the image must be on the reference grid (model pixels / oversample)")
-            t_ref = thin_reference_image(model_k, pk, m, oversample)
-            D = np.asarray(full.image - t_ref, float)
-            l0, m0 = base.centre_offset_arcsec
-            # the resampling term: S_k[thin_ref] - thin(theta_k) on the model grid, so that at theta_k
-            # thin + D = S_k[full] exactly (S_k: the disc-frame sampler at theta_k)
-            fixed = np.asarray(DiscFrameCorrection(t_ref, float(full.pixel_arcsec)).sky(base.grid, pk, base.distance_pc,
-                                                                                        l0, m0)) - thin_sky_no_star(model_k, pk, m)
-            corr = DiscFrameCorrection(D, float(full.pixel_arcsec), fixed)
+            corr = disc_frame_correction(model_k, full, pk, m, oversample)
             model_k = dataclasses.replace(model_k, sky_correction=corr)
-            arrs["D"], arrs["fixed"] = jnp.asarray(D), jnp.asarray(fixed)
+            arrs["D"], arrs["fixed"] = jnp.asarray(corr.image), jnp.asarray(corr.sky_fixed)
         init = _fit.inside_bounds({**problem.init, **{n: float(res.best.params[n]) for n in problem.free}}, specs,
                                   free, 1e-9)
         if prog is None:  # the template of the shared program (its init holds the parameters not refitted)
@@ -671,4 +759,13 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
                     f"{float(tol_log_mdot):g})")
             break
     mc_cov = None if dn is None else _mc_parameter_covariance(prog, arrs, res.best.best.z, m, dn)
-    return MCLoopResult(tuple(hist), res, prob, converged, correction, mc_cov, stop)
+    shifts = None
+    if discrepancy_patterns and corr is not None:
+        t3 = time.perf_counter()
+        shifts = discrepancy_shifts(prog, model_pre, full, pk, m, res.best.best.z, arrs, res.best.params,
+                                    discrepancy_patterns, solver, rtol, atol, max_steps, oversample)
+        lm = np.array([v["log_mdot"] for v in shifts.values()])
+        log(f"  model discrepancy: {len(shifts)} measured brightness errors move log Mdot by "
+            f"{', '.join(f'{x:+.3f}' for x in lm)} dex (rms {float(np.sqrt(np.mean(lm**2))):.3f}; "
+            f"{time.perf_counter() - t3:.0f} s)")
+    return MCLoopResult(tuple(hist), res, prob, converged, correction, mc_cov, stop, shifts)

@@ -324,6 +324,51 @@ def test_shared_refit_program_and_the_monte_carlo_error_propagation():
     np.testing.assert_allclose(pred, actual, rtol=0.03)
 
 
+@pytest.mark.extended  # compiles the shared refit program (~20 s); CI runs it after the default tier
+def test_a_measured_brightness_error_moves_the_fit_back_to_the_truth():
+    """sgdisc.fit_mc.discrepancy_shifts closes on a known error: the data are the disc as another
+    code would render it, H = full x q(R) (q a smooth ratio in the disc-plane radius [au], 20 %
+    at the centre), and the fit uses the full model's correction, so it misses the truth; the
+    shift that pattern q makes, added to that fit, must give the truth (the refit with D from
+    full x q fits H exactly), and the ratio 1 must not move it. Then MCLoopResult.discrepancy_sigma
+    is the rms over the patterns."""
+    mdl = _model(npix=15, star=None)
+    truth = _params()
+    hot = np.asarray(fit_mc.thin_reference_image(mdl, {**truth, "t_scale": jnp.asarray(1.2)}, M, oversample=1))
+    n, pix = 15, 0.08
+    yy, xx = np.indices((n, n))
+    r_au = np.hypot(xx - (n - 1) / 2, yy - (n - 1) / 2) * pix * D_PC
+    r_tab = np.linspace(0.0, 80.0, 81)
+    q_tab = 1.0 - 0.2 * np.exp(-((r_tab / 25.0) ** 2))
+    H = hot * np.interp(r_au, r_tab, q_tab)
+    full = fit_mc.FullImage(hot, pix, None, None, 0, (), 0.0, 0.0)
+    model_h = dataclasses.replace(mdl, sky_correction=fit_mc.disc_frame_correction(
+        mdl, dataclasses.replace(full, image=H), truth, M, oversample=1))
+    data = _image_data(model_h, truth, M)
+    corr = fit_mc.disc_frame_correction(mdl, full, truth, M, oversample=1)
+    prob = fit.FitProblem(dataclasses.replace(mdl, sky_correction=corr), data, free=("log_mdot", "r_out_au"),
+                          init={"log_mdot": -7.0, "r_out_au": 50.0})
+    prog = fit_mc._RefitProgram(prob, "lm", 1e-10, 1e-10, 200)
+    arrs = {"D": jnp.asarray(corr.image), "fixed": jnp.asarray(corr.sky_fixed)}
+    res, _, _ = fit_mc._refit(prog, M, np.asarray(prob.z_init), arrs, "lm", 1e-10, 1e-10, 200)
+    assert abs(float(res.best.params["log_mdot"]) + 7.0) > 0.01  # the full model's error biases the fit
+    shifts = fit_mc.discrepancy_shifts(prog, mdl, full, truth, M, res.best.best.z, arrs, res.best.params,
+                                       {"q": (r_tab, q_tab), "one": (r_tab, np.ones_like(r_tab))},
+                                       rtol=1e-10, atol=1e-10, oversample=1)
+    assert float(res.best.params["log_mdot"]) + shifts["q"]["log_mdot"] == pytest.approx(-7.0, abs=1e-4)
+    assert float(res.best.params["r_out_au"]) + shifts["q"]["r_out_au"] == pytest.approx(50.0, rel=1e-4)
+    assert all(abs(v) < 1e-8 for v in shifts["one"].values())
+    loop = fit_mc.MCLoopResult((), res, prob, True, "image", None, "", shifts)
+    hist = fit_mc.OuterIteration(1, dict(res.best.params), dict(res.best.errors), 0.0, 1.0, 0.0, 0, 0.0, 0.0, 0.0,
+                                 0.0, 0.0)
+    loop = dataclasses.replace(loop, history=(hist,))
+    sig = loop.discrepancy_sigma()
+    assert sig["log_mdot"] == pytest.approx(abs(shifts["q"]["log_mdot"]) / np.sqrt(2), rel=1e-9)
+    assert sig["r_out_au"] == pytest.approx(abs(shifts["q"]["r_out_au"]) / np.sqrt(2) /
+                                            float(res.best.params["r_out_au"]), rel=1e-9)
+    assert loop.error_budget(sig)["log_mdot"]["model"] == pytest.approx(sig["log_mdot"])
+
+
 def test_bad_inputs_name_the_parameter():
     mdl = _model(star=None)
     data = fit.ImageData(np.zeros((15, 15)), 0.08, Beam(0.25, 0.25, 0.0), 1e-5, FREQ)
@@ -409,7 +454,8 @@ def test_cli_runs_the_loop_and_reports_its_budget(tmp_path, monkeypatch, capsys)
     beam-mode image of the thin model, the full model replaced by the thin model itself plus a
     fixed Monte Carlo-like noise (4 part deviations): D is zero, so the loop must stop converged
     after one iteration within 1 sigma of the thin fit; fit.json must hold the loop's history,
-    a Monte Carlo term > 0 from the part deviations, the calibrated model term, the thin fit
+    a Monte Carlo term > 0 from the part deviations, the calibrated model term, the shifts under the
+    measured brightness errors (sgdisc.fit_mc.discrepancy_shifts: the radiative-transfer systematic), the thin fit
     beside the loop's and the other preset's shift; the summary line must give the budget."""
     import json
 
@@ -453,7 +499,15 @@ preset_systematic = true
     # moves the refit, by less than its 1 sigma (measured 0.0016 dex)
     assert abs(s["best"]["params"]["log_mdot"] - s["thin_best"]["params"]["log_mdot"]) < s["best"]["errors"]["log_mdot"]
     b = loop["error_budget"]["log_mdot"]
+    # the model term is the pooled calibration; the radiative-transfer systematic (the loop's last refit
+    # under each measured brightness error) is quoted beside it
     assert b["monte_carlo"] > 0 and b["model"] == pytest.approx(fit_mc.model_discrepancy("physical")["sigma"]["log_mdot"])
+    rt = loop["rt_systematic"]
+    pats = fit_mc.model_discrepancy("physical")["brightness_errors"]["patterns"]
+    assert sorted(rt["shifts"]) == sorted(pats)
+    rms = float(np.sqrt(np.mean([v["log_mdot"] ** 2 for v in rt["shifts"].values()])))
+    assert rt["rms"]["log_mdot"] == pytest.approx(rms) and rms > 0
+    assert "radiative-transfer systematic" in out
     assert b["total"] >= max(b["statistical"], b["monte_carlo"], b["model"])
     assert s["preset_systematic"]["other_preset"] == "hall2016" and "log_mdot" in s["preset_systematic"]["shift"]
     assert "Monte Carlo loop (converged" in out and "preset systematic" in out

@@ -148,3 +148,44 @@ def test_the_plan_bounds_the_measured_monte_carlo_loop_and_refuses_before_fittin
         assert rc == 2 and f"{key}: the mc_loop stage" in err, err
         assert not (tmp_path / "f").exists()
 
+
+
+@pytest.mark.extended  # compiles one refit program (~1 min); run by .ci/run after the default suite
+@pytest.mark.parametrize("case", ["C"])
+def test_the_other_codes_own_image_as_the_loops_correction_fits_its_casa_data_at_the_truth(case):
+    """The chain CASA -> UVFITS reader -> uv loss -> the loop's disc-frame correction, closed on data
+    sgdisc did not make: with D made at the truth from Hyperion's own sky model (sky.fits turned into
+    the disc frame, :func:`sgdisc.fit_mc.sky_image_as_full_image`), thin + D is Hyperion's image at
+    the truth, so a refit started 0.1 dex and 10 % off must come back to the truth within the
+    noise and fit the CASA visibilities (chi^2/dof ~ 1). A flipped axis, a wrong pixel centre, a flux
+    or frequency error would show as a shift or a poor fit; sgdisc's own full model in its place
+    leaves the fit 0.1-0.2 dex off with chi^2/dof 2-4 (experiments/othercode_discrepancy.py)."""
+    import dataclasses
+
+    import jax.numpy as jnp
+    from astropy.io import fits as afits
+
+    from sgdisc import fit_mc
+
+    d, truth = _case(case)
+    # the centre free: simobserve puts the even-sized sky model's centre about half a sky pixel
+    # (0.0027") east and south of the phase centre (every case's whole-command fit: dx +0.002 to
+    # +0.004", dy -0.001 to -0.004"), which at this S/N is chi^2/dof 1.3 if held at 0
+    prob, _ = _problem(d, truth, ("log_mdot", "r_out_au", "dx_arcsec", "dy_arcsec"), preset=truth["preset"], n_sub=3)
+    lm0, r0, m = math.log10(truth["mdot_msun_yr"]), float(truth["r_out_au"]), int(truth["m"])
+    p = {**prob.init, "log_mdot": lm0, "r_out_au": r0, "pa_deg": 0.0, "dx_arcsec": 0.0, "dy_arcsec": 0.0}
+    pk = {n: jnp.asarray(v, jnp.float64) for n, v in p.items()}
+    sky = afits.getdata(d / "sky.fits")[0, 0]
+    pix = abs(afits.getheader(d / "sky.fits")["CDELT2"]) * 3600.0
+    full = fit_mc.sky_image_as_full_image(sky, pix, prob.model, pk)
+    assert full.image.sum() == pytest.approx(float(sky.sum()), rel=0.01)  # the resampling keeps the flux
+    corr = fit_mc.disc_frame_correction(prob.model, full, pk, m)
+    model_k = dataclasses.replace(prob.model, sky_correction=corr)
+    init = fit.inside_bounds({**p, "log_mdot": lm0 + 0.1, "r_out_au": 0.9 * r0}, prob.specs, prob.free, 1e-9)
+    q = prob.with_model(model_k, init)
+    res = fit.fit(q, m_values=(m,), n_starts=1, key=jax.random.PRNGKey(0), max_steps=100)
+    b = res.best
+    assert abs(b.params["log_mdot"] - lm0) < 0.01, b.params
+    assert abs(b.params["r_out_au"] / r0 - 1.0) < 0.005, b.params
+    assert abs(b.params["dx_arcsec"]) < pix and abs(b.params["dy_arcsec"]) < pix, b.params  # within a sky pixel
+    assert b.gof["chi2_reduced"] < 1.1, b.gof

@@ -213,11 +213,14 @@ def monte_carlo_loop(prob, res, opts, log):
     m = int(res.best.m)
     log(f"  Monte Carlo outer loop at m = {m}: {opts['mc_correction']} correction, {opts['mc_packets']} packets, "
         f"at most {opts['mc_outer']} iterations, stop below {opts['mc_tol_log_mdot']:g} dex")
+    disc = fit_mc.model_discrepancy(prob.model.preset, opts["mc_correction"])
+    pats = ((disc or {}).get("brightness_errors") or {}).get("patterns") or {}
     return fit_mc.fit_with_mc_correction(
         prob, m, key=jax.random.PRNGKey(opts["seed"] + 1), n_outer=opts["mc_outer"], correction=opts["mc_correction"],
         n_packets=opts["mc_packets"], initial=_only_best(res),
         full_kwargs={"accretion_heating": opts["mc_accretion_heating"]}, tol_log_mdot=opts["mc_tol_log_mdot"],
-        fit_kwargs={"solver": opts["solver"], "max_steps": opts["max_steps"]}, log=log)
+        fit_kwargs={"solver": opts["solver"], "max_steps": opts["max_steps"]},
+        discrepancy_patterns={k: (v["r_au"], v["ratio"]) for k, v in pats.items()} or None, log=log)
 
 
 def _only_best(res):
@@ -384,10 +387,20 @@ def _loop_summary(loop, opts, wall_s: float) -> dict:
     from ..fit_mc import model_discrepancy
 
     disc = model_discrepancy(loop.problem.model.preset, loop.correction)
+    rt = None
+    if loop.discrepancy_shifts:  # the radiative-transfer systematic: quoted beside the budget, not in it
+        rt = {"shifts": loop.discrepancy_shifts, "rms": loop.discrepancy_sigma(),
+              "note": "the last refit redone with the full model times each measured brightness error of sgdisc "
+                      "against Hyperion (tests/data/othercode; sgdisc.fit_mc.discrepancy_shifts); r_out_au's rms "
+                      "as a fraction of R_out"}
+    if disc:
+        disc = {k: v for k, v in disc.items() if k != "brightness_errors"} | {
+            "brightness_errors_leave_one_out": (disc.get("brightness_errors") or {}).get("leave_one_out")}
     return {"correction": loop.correction, "n_packets": opts["mc_packets"], "converged": loop.converged,
             "stop_reason": loop.stop_reason, "history": loop.table(), "wall_s": round(wall_s, 3),
             "mc_covariance": None if loop.mc_cov is None else loop.mc_cov.tolist(),
-            "model_discrepancy": disc, "error_budget": loop.error_budget(disc["sigma"] if disc else None)}
+            "model_discrepancy": disc, "rt_systematic": rt,
+            "error_budget": loop.error_budget(disc["sigma"] if disc else None)}
 
 
 def _finish(args, res, prob, opts, img, resid, t0, t_start, log, thin_res=None, loop=None, extra=None) -> int:
@@ -435,6 +448,11 @@ def _finish(args, res, prob, opts, img, resid, t0, t_start, log, thin_res=None, 
             f"log Mdot = {b['params']['log_mdot']:.4f} +- {lm['total']:.3f} dex (statistical {lm['statistical']:.2g}, "
             f"Monte Carlo {lm['monte_carlo']:.2g}, loop {lm['loop']:.2g}, model {lm['model']:.2g})"
             + (f", R_out = {b['params']['r_out_au']:.4g} +- {eb['r_out_au']['total']:.2g} au" if "r_out_au" in eb else ""))
+    rt = (extra or {}).get("mc_loop", {}).get("rt_systematic")
+    if rt:
+        lm = [v["log_mdot"] for v in rt["shifts"].values()]
+        log(f"radiative-transfer systematic: the {len(lm)} measured brightness errors against another code move log "
+            f"Mdot by {min(lm):+.3f} to {max(lm):+.3f} dex (rms {rt['rms']['log_mdot']:.3f}): quote it beside the error")
     ps = (extra or {}).get("preset_systematic")
     if ps:
         log(f"preset systematic: with preset {ps['other_preset']!r}, log Mdot shifts by "
