@@ -107,7 +107,7 @@ def patterns_check(rows: list, disc: dict) -> dict:
                 "ratio": [round(x, 5) for x in v["ratio_profile"]["ratio"]], "preset": v["preset"]}
             for c, v in sorted(disc.items())}
     out = {"patterns": pats, "datasets": [], "leave_one_out": {}}
-    for name, key, sk in (("log_mdot", "dlog_mdot", "log_mdot"), ("r_out_au", "dr_out_rel", "r_out_rel")):
+    for name, key in (("log_mdot", "dlog_mdot"), ("r_out_au", "dr_out_rel")):
         inside, n = 0, 0
         for c, v in sorted(disc.items()):
             if c not in own:

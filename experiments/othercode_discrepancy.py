@@ -47,31 +47,35 @@ FIG = ROOT / "figures" / "othercode_discrepancy.png"
 CLI = ROOT / "experiments" / "othercode_cli.json"
 
 
-def axisymmetric_part(img: np.ndarray) -> np.ndarray:
-    """Each pixel's annulus mean (annuli one pixel wide about the centre (n-1)/2), interpolated in R."""
-    n = img.shape[0]
-    y, x = np.indices(img.shape)
+def _annuli(shape):
+    """Each pixel's radius [pixels] from the centre ((n-1)/2, (n-1)/2), the annuli one pixel wide,
+    each pixel's annulus and the annuli's pixel counts and mean radii [pixels]. (The package's
+    sgdisc.detect.azimuthal_average groups exactly equal radii instead; these one-pixel annuli are
+    the bins the stored patterns were measured in.)"""
+    n = shape[0]
+    y, x = np.indices(shape)
     r = np.hypot(x - (n - 1) / 2, y - (n - 1) / 2)
     edges = np.arange(0.0, r.max() + 1.0, 1.0)
-    s, _ = np.histogram(r, edges, weights=img)
     c, _ = np.histogram(r, edges)
-    mean = np.where(c > 0, s / np.maximum(c, 1), 0.0)
     rc = np.where(c > 0, np.histogram(r, edges, weights=r)[0] / np.maximum(c, 1), 0.5 * (edges[1:] + edges[:-1]))
-    return np.interp(r, rc, mean)
+    return r, edges, c, rc
+
+
+def axisymmetric_part(img: np.ndarray) -> np.ndarray:
+    """Each pixel's annulus mean (:func:`_annuli`), interpolated in R."""
+    r, edges, c, rc = _annuli(img.shape)
+    s, _ = np.histogram(r, edges, weights=img)
+    return np.interp(r, rc, np.where(c > 0, s / np.maximum(c, 1), 0.0))
 
 
 def axisymmetric_ratio(h_img, full_img, pixel_au, r_max_au):
-    """(R_au, axi(H) / axi(full)) in annuli one pixel wide, inside r_max_au (0.9 R_out: the
+    """(R_au, axi(H) / axi(full)) in the annuli of :func:`_annuli`, inside r_max_au (0.9 R_out: the
     edge's own error is not carried to other discs, whose edge lies elsewhere) and where the full
     model is bright."""
-    n = h_img.shape[0]
-    y, x = np.indices(h_img.shape)
-    r = np.hypot(x - (n - 1) / 2, y - (n - 1) / 2)
-    edges = np.arange(0.0, r.max() + 1.0, 1.0)
+    r, edges, c, rc = _annuli(h_img.shape)
     sh, _ = np.histogram(r, edges, weights=h_img)
     sf, _ = np.histogram(r, edges, weights=full_img)
-    c, _ = np.histogram(r, edges)
-    rc = np.histogram(r, edges, weights=r)[0] / np.maximum(c, 1) * pixel_au
+    rc = rc * pixel_au
     ok = (c > 0) & (sf > 1e-3 * sf.max()) & (rc <= r_max_au)
     return rc[ok], sh[ok] / sf[ok]
 

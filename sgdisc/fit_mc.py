@@ -452,9 +452,10 @@ class MCLoopResult:
     discrepancy_shifts: Optional[dict] = None
 
     def discrepancy_sigma(self) -> Optional[dict]:
-        """The model discrepancy of this fit from ``discrepancy_shifts``: per free parameter the rms
-        of the shifts over the patterns (log_mdot in dex; r_out_au as a fraction of R_out, as
-        :meth:`error_budget` takes it); None where no shifts were computed."""
+        """The rms of ``discrepancy_shifts`` over the patterns, per free parameter (log_mdot in dex;
+        r_out_au as a fraction of R_out, as :meth:`error_budget` takes a discrepancy): the
+        radiative-transfer systematic that ``sgdisc fit`` quotes beside the budget (docs/fit.md);
+        None where no shifts were computed."""
         if not self.discrepancy_shifts:
             return None
         names = list(self.discrepancy_shifts)
@@ -765,7 +766,7 @@ def fit_with_mc_correction(problem, m: int, *, key, n_outer: int = 4, correction
         shifts = discrepancy_shifts(prog, model_pre, full, pk, m, res.best.best.z, arrs, res.best.params,
                                     discrepancy_patterns, solver, rtol, atol, max_steps, oversample)
         lm = np.array([v["log_mdot"] for v in shifts.values()])
-        log(f"  model discrepancy: {len(shifts)} measured brightness errors move log Mdot by "
+        log(f"  radiative-transfer systematic: {len(shifts)} measured brightness errors move log Mdot by "
             f"{', '.join(f'{x:+.3f}' for x in lm)} dex (rms {float(np.sqrt(np.mean(lm**2))):.3f}; "
             f"{time.perf_counter() - t3:.0f} s)")
     return MCLoopResult(tuple(hist), res, prob, converged, correction, mc_cov, stop, shifts)
