@@ -114,3 +114,26 @@ def test_tau_all_fills_deep_cells_whatever_their_statistics():
     assert inner.any() and not info.filled[inner].any()
     assert info.filled[~inner].any()
     np.testing.assert_allclose(Tf, 100.0, rtol=1e-9)  # isothermal boundary, no heating
+
+
+def test_a_grid_of_both_hemispheres_measures_depth_from_its_nearer_surface():
+    """On a grid of both hemispheres (mirror False) a cell's optical depth is counted from the
+    nearer theta edge, so the cells chosen for filling are the mirror image of each other and the
+    mirrored half-grid's choice, and the temperatures agree with it. Counted from the north pole
+    alone, every southern cell lay below the whole northern disc and thin southern cells near the
+    south pole were filled (case G's full-sphere grid read 1.5x hot at 20-40 au)."""
+    r = np.linspace(1.0, 2.0, N_R + 1) * const.AU
+    full = SphericalGrid(r, np.linspace(0, np.pi, 13), np.array([0.0, 2 * np.pi]))
+    half = SphericalGrid(r, np.linspace(0, np.pi / 2, 7), np.array([0.0, 2 * np.pi]), mirror=True)
+    out = []
+    for g in (full, half):
+        tc = 0.5 * (g.theta_walls[1:] + g.theta_walls[:-1])
+        # a disc: thick within ~0.3 rad of the midplane, thin towards the poles
+        rho = (RHO * 1e-3 * np.exp(-(((tc - np.pi / 2) / 0.3) ** 2)))[None, None, :, None] * np.ones((1,) + g.shape)
+        T, terr, visits = _starved(g)
+        out.append(diffusion_fill(g, rho, _grey_tables(), T, terr, None, visits=visits))
+    (T_full, i_full), (T_half, i_half) = out
+    assert 0 < i_half.n_filled < N_R * 6  # some cells near the poles are too thin to fill
+    np.testing.assert_array_equal(i_full.filled, i_full.filled[:, ::-1])
+    np.testing.assert_array_equal(i_full.filled[:, :6], i_half.filled)
+    np.testing.assert_allclose(T_full[0, :, :6], T_half[0], rtol=1e-8)

@@ -165,10 +165,17 @@ def _faces(grid):
 
 
 def _tau_from_pole(grid, chi):
-    """Rosseland optical depth from the pole (theta_walls[0]) to each cell centre, along theta."""
+    """Rosseland optical depth along theta from the disc's surface to each cell centre: from the
+    pole (theta_walls[0]) on a mirrored grid; on a grid of both hemispheres (mirror False) from the
+    nearer of its two theta edges, so that a southern cell's depth is not counted through the
+    whole northern disc (which filled thin southern cells: case G's 20-40 au read 1.5x hot)."""
     dth = np.diff(np.asarray(grid.theta_walls, dtype=np.float64))
     d = chi * grid.r_centres[:, None, None] * dth[None, :, None]
-    return np.cumsum(d, axis=1) - 0.5 * d
+    north = np.cumsum(d, axis=1) - 0.5 * d
+    if grid.mirror:
+        return north
+    south = np.cumsum(d[:, ::-1], axis=1)[:, ::-1] - 0.5 * d
+    return np.minimum(north, south)
 
 
 def diffusion_fill(grid, rho, tables, temperature, t_error, heat_source=None, *, visits=None,
