@@ -37,6 +37,17 @@ FITS = ROOT / "experiments" / "othercode_cli.json"
 TARGET = ROOT / "sgdisc" / "data" / "fit" / "model_discrepancy.json"
 DISC = ROOT / "experiments" / "othercode_discrepancy.json"
 PARAMS = ("log_mdot", "r_out_au")
+# Datasets remade with 4x Hyperion's packets per Lucy iteration (session 15: experiments/othercode_data.py
+# cases G and H; experiments/othercode_packets.py): the originals' under-sampled interiors read up to
+# 1.5x cold, so where the remake is committed it replaces the original in the calibration (the
+# originals' runs stay in othercode_cli.json and othercode_discrepancy.json for the record)
+SUPERSEDED_BY = {"F": "G", "E": "H"}
+
+
+def superseded(cases) -> set:
+    """The cases in ``cases`` whose remake is in ``cases`` too."""
+    cases = set(cases)
+    return {c for c, new in SUPERSEDED_BY.items() if c in cases and new in cases}
 
 
 def residuals(row: dict, name: str) -> tuple[float, float]:
@@ -113,7 +124,11 @@ def patterns_check(rows: list, disc: dict) -> dict:
             if c not in own:
                 continue
             r, s = residuals(own[c], name)
-            others = [x[key] for j, x in v["cross_patterns"].items() if j != c]
+            missing = set(pats) - set(v["cross_patterns"])
+            if missing:
+                raise ValueError(f"case {c}: no shift under the patterns of {sorted(missing)} in {DISC.name}: "
+                                 "rerun experiments/othercode_discrepancy.py on every case")
+            others = [x[key] for j, x in v["cross_patterns"].items() if j != c and j in pats]
             sig = math.sqrt(sum(x * x for x in others) / len(others)) if others else float("nan")
             tot = math.sqrt(s * s + sig * sig)
             inside += int(abs(r) <= tot)
@@ -128,11 +143,14 @@ def patterns_check(rows: list, disc: dict) -> dict:
 
 def build() -> dict:
     rows = json.loads(FITS.read_text())
-    image = calibrate([r for r in rows if r.get("correction", "image") == "image" and r.get("n_sub", 3) == 3])
+    old = superseded(r["case"] for r in rows)
+    rows = [r for r in rows if r["case"] not in old and r.get("correction", "image") == "image" and r.get("n_sub", 3) == 3]
+    image = calibrate(rows)
+    image["superseded"] = {c: SUPERSEDED_BY[c] for c in sorted(old)}
     if DISC.exists():  # the measured brightness errors (experiments/othercode_discrepancy.py)
-        image["brightness_errors"] = patterns_check(
-            [r for r in rows if r.get("correction", "image") == "image" and r.get("n_sub", 3) == 3],
-            json.loads(DISC.read_text()))
+        disc = json.loads(DISC.read_text())
+        gone = superseded(disc)
+        image["brightness_errors"] = patterns_check(rows, {c: v for c, v in disc.items() if c not in gone})
     return {"made_by": "experiments/othercode_calibrate.py",
             "source": "experiments/othercode_cli.json: `sgdisc fit --uv` with the Monte Carlo loop on "
                       "tests/data/othercode (Hyperion 0.9.11 temperatures and images, CASA 6.7 simobserve); "

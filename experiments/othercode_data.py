@@ -94,9 +94,23 @@ CASES = {
     "F": dict(mdot_msun_yr=5e-8, r_out_au=80.0, m=8, heating="star", freq_ghz=230.0, array="alma.cycle4.5.cfg",
               time_s=1800.0, integration_s=60.0, dpc=140.0, n_photons=4_000_000, n_iter=6, n_ray=10_000_000,
               n_mpi=2, preset="hall2016"),
+    # Case F remade with 4x the packets per Lucy iteration (session 15; docs/fit.md, "Case G"):
+    # F's last iteration left 21 % of its dusty cells unreached and changed by 0.96 at the 90th
+    # percentile, so whether its interior (and the hall2016 fits' +0.19-0.22 dex) is converged is
+    # tested here. Two iterations of 1.6e7 packets, starting from F's temperatures (the azimuthal
+    # mean T(r, theta) of its pack, as Hyperion's initial specific energy): the same density, grid,
+    # dust, walk and scene, so G - F is the Monte Carlo's sampling alone.
+    "G": dict(mdot_msun_yr=5e-8, r_out_au=80.0, m=8, heating="star", freq_ghz=230.0, array="alma.cycle4.5.cfg",
+              time_s=1800.0, integration_s=60.0, dpc=140.0, n_photons=16_000_000, n_iter=2, n_ray=10_000_000,
+              n_mpi=2, preset="hall2016", initial_temperature_from="F"),
+    # Case E (the physical preset's density in the same scene) remade the same way.
+    "H": dict(mdot_msun_yr=5e-8, r_out_au=80.0, m=8, heating="star", freq_ghz=230.0, array="alma.cycle4.5.cfg",
+              time_s=1800.0, integration_s=60.0, dpc=140.0, n_photons=16_000_000, n_iter=2, n_ray=10_000_000,
+              n_mpi=2, initial_temperature_from="E"),
 }
 # Hyperion's run settings (not the density's): taken from CASES as it is now by steps hyperion and pack
-RUN_SETTINGS = ("n_photons", "n_iter", "mrw_gamma", "max_interactions", "n_mpi", "star_energy_from")
+RUN_SETTINGS = ("n_photons", "n_iter", "mrw_gamma", "max_interactions", "n_mpi", "star_energy_from",
+                "initial_temperature_from")
 # (merge_midplane is the density's: step inputs reads it from CASES)
 STAR = dict(mass_msun=1.0, radius_rsun=2.325, teff_k=4350.0)  # sgdisc's default star (Hall et al. 2016)
 N_PIX = 256
@@ -267,6 +281,22 @@ def _star_specific_energy(case: str, d: dict, rho_h) -> np.ndarray:
     return _to_hyp(out)
 
 
+def _initial_specific_energy(case: str, d: dict, dust_file) -> np.ndarray:
+    """Hyperion's specific energy (its order) of case ``case``'s packed azimuthal-mean temperature
+    T(r, theta) (tests/data/othercode/case_<case>/temperature.npz; unreached cells already filled
+    from their column), broadcast over phi, through this dust's LTE emissivities. The pack must
+    have this case's r and theta walls."""
+    from hyperion.dust import SphericalDust
+
+    z = np.load(PACK / f"case_{case}" / "temperature.npz")
+    if not (np.allclose(z["r_walls_au"] * AU, d["r_walls"], rtol=1e-12) and np.array_equal(z["theta_walls"], d["theta_walls"])):
+        raise ValueError(f"initial_temperature_from = {case!r}: its pack has other r or theta walls")
+    dust = SphericalDust(str(dust_file))
+    t = np.broadcast_to(z["t_r_theta_k"][:, :, None], d["rho_dust"].shape)
+    se = np.asarray(dust.temperature2specific_energy(np.clip(t, 2.0, 2000.0)), dtype=np.float64)
+    return _to_hyp(np.where(d["rho_dust"] > 0, se, 0.0))
+
+
 def _log_wall_s(log) -> float:
     """Wall seconds between Hyperion's 'Started on' and 'Ended on' lines (same day)."""
     import re
@@ -330,8 +360,13 @@ def step_hyperion(case: str, reuse: bool = False) -> None:
     if star_from:  # the star's heating: that case's converged specific energy, added at every iteration
         m.add_density_grid(rho, str(wd / "dust_sca.hdf5"), specific_energy=_star_specific_energy(star_from, d, rho))
         m.set_specific_energy_type("additional")
+    elif c.get("initial_temperature_from"):  # Lucy's first iteration starts from that case's packed T
+        m.add_density_grid(rho, str(wd / "dust_sca.hdf5"),
+                           specific_energy=_initial_specific_energy(c["initial_temperature_from"], d, wd / "dust_sca.hdf5"))
+        m.set_specific_energy_type("initial")
     else:
         m.add_density_grid(rho, str(wd / "dust_sca.hdf5"))
+    if not star_from:
         lum = 4 * np.pi * (st["radius_rsun"] * RSUN) ** 2 * 5.670374419e-5 * st["teff_k"] ** 4
         m.add_point_source(luminosity=lum, temperature=st["teff_k"], position=(0.0, 0.0, 0.0))
     n_map = 0
@@ -568,6 +603,8 @@ def step_pack(case: str) -> None:
                                              "'additional' specific energy (added at every Lucy iteration); the "
                                              "iterations' packets are the dissipation's") if c.get("star_energy_from")
                                else "point source, in every Lucy iteration",
+                               initial_specific_energy=(f"case {c['initial_temperature_from']}'s packed azimuthal-mean "
+                                                        "T(r, theta)") if c.get("initial_temperature_from") else "none",
                                n_lucy_iterations_run=int(h["n_iter_done"]) if "n_iter_done" in h.files else None,
                                last_two_iterations=_convergence(h, d["rho_dust"], d["volumes"]),
                                n_packets_killed_max_interactions=int(h["n_killed"]) if "n_killed" in h.files else None, max_iterations=int(c.get("n_iter", 10)), convergence="99th percentile, 2x abs, 1.02 rel",

@@ -11,6 +11,7 @@ from".) Two checks on an other-code case (default F):
            cell-limited walk: I(R) / I_Hyperion in annuli 1.5-3-6-12-24 au.
 
     python3 experiments/othercode_interior.py [--case F] [--packets 300000 3000000] [--only walk|fill]
+                                              [--radius 5]
 
 Prints the tables (a one-off check: no JSON, no figure).
 """
@@ -44,7 +45,7 @@ def _setup(case):
     return truth, star
 
 
-def walk(case: str, packets: list) -> None:
+def walk(case: str, packets: list, radius_au: float = 5.0) -> None:
     import jax
 
     import othercode_data as ocd
@@ -67,7 +68,7 @@ def walk(case: str, packets: list) -> None:
     kabs, ksca, g, lam = dm.dust_opacities()
     opac = [dict(lam_um=lam, kabs=kabs[0], ksca=ksca[0], g=g[0])]
     th = tz["t_r_theta_k"][:, :th_w.size // 2]
-    i5 = int(np.argmin(np.abs(tz["r_au"] - 5.0)))
+    i5 = int(np.argmin(np.abs(tz["r_au"] - radius_au)))
     cells = (-1, -6, -15, -20)  # the midplane cell and 5, 14, 19 cells up
     print(f"case {case}: T at {tz['r_au'][i5]:.1f} au [K], cells " + ", ".join(map(str, cells)) +
           f" (midplane, 5, 14, 19 up); Hyperion: " + ", ".join(f"{th[i5, j]:.0f}" for j in cells))
@@ -130,9 +131,10 @@ def main(argv=None):
     ap.add_argument("--case", default="F")
     ap.add_argument("--packets", type=int, nargs="+", default=[300_000, 3_000_000])
     ap.add_argument("--only", choices=("walk", "fill"))
+    ap.add_argument("--radius", type=float, default=5.0, help="walk: the radius [au] of the table")
     a = ap.parse_args(argv)
     if a.only in (None, "walk"):
-        walk(a.case, a.packets)
+        walk(a.case, a.packets, a.radius)
     if a.only in (None, "fill"):
         fill(a.case, a.packets[0])
 

@@ -45,7 +45,7 @@ def _problem(d, truth, free, preset="physical", n_sub=3):
     return fit.FitProblem(model, data, free=tuple(free), init=init, specs=specs), data
 
 
-@pytest.mark.parametrize("case", ["A", "C", "D", "E", "F"])
+@pytest.mark.parametrize("case", ["A", "C", "D", "E", "F", "G", "H"])
 def test_casa_uvfits_of_the_hyperion_disc_reads_with_casa_noise(case):
     """The CASA export reads as sgdisc visibilities: the frequency and row count of truth.json,
     per-visibility sigma equal to CASA's SIGMA column (the radiometer noise of tsys-atm), and the
@@ -103,6 +103,33 @@ def test_hall2016_cases_are_their_twins_scene_with_the_hall2016_density(case, tw
     assert np.median(data.sigma) == pytest.approx(truth["casa"]["sigma_vis_jy"] / math.sqrt(2), rel=0.02)
     # another density than the twin's (the two presets' discs differ in dust mass by 11-15 %)
     assert abs(truth["dust"]["mass_msun"] / tc["dust"]["mass_msun"] - 1.0) > 0.05
+
+
+@pytest.mark.parametrize("case, original", [("G", "F"), ("H", "E")])
+def test_remade_cases_are_their_originals_disc_with_more_packets(case, original):
+    """Cases G and H are F and E remade (session 15) with only Hyperion's sampling changed: the
+    same truth, scene, grid, density (T(r, theta) on the same walls, the same dust mass) and CASA
+    settings; 4x the packets per Lucy iteration (two iterations from the original's temperatures);
+    and fewer unreached dusty cells. The remake's interior is warmer where the original left cells
+    unreached, not everywhere: beyond 30 au, where both runs reached every cell, the midplane
+    temperatures agree to 5 % (docs/fit.md, "The data remade")."""
+    d, truth = _case(case)
+    _, t0 = _case(original)
+    for k in ("mdot_msun_yr", "r_out_au", "m", "preset", "dpc", "freq_ghz", "heating", "incl_deg", "star", "grid",
+              "spiral", "dust"):
+        assert truth[k] == t0[k], k
+    for k in ("config", "n_rows", "pwv_mm"):
+        assert truth["casa"][k] == t0["casa"][k], k
+    h, h0 = truth["hyperion"], t0["hyperion"]
+    assert h["n_photons_per_iteration"] == 4 * h0["n_photons_per_iteration"]
+    assert h["initial_specific_energy"].startswith(f"case {original}'s")
+    assert h["n_cells_with_dust"] == h0["n_cells_with_dust"]
+    assert h["n_cells_unreached_filled"] < 0.6 * h0["n_cells_unreached_filled"]
+    z, z0 = (np.load(DATA / f"case_{c}" / "temperature.npz") for c in (case, original))
+    assert np.array_equal(z["theta_walls"], z0["theta_walls"])
+    np.testing.assert_allclose(z["rho_dust_r_theta"], z0["rho_dust_r_theta"], rtol=1e-12)
+    outer = z["r_au"] > 30.0
+    np.testing.assert_allclose(z["t_midplane_k"][outer], z0["t_midplane_k"][outer], rtol=0.05)
 
 
 def test_the_plan_bounds_the_measured_monte_carlo_loop_and_refuses_before_fitting(tmp_path, capsys):
