@@ -38,10 +38,10 @@ TARGET = ROOT / "sgdisc" / "data" / "fit" / "model_discrepancy.json"
 DISC = ROOT / "experiments" / "othercode_discrepancy.json"
 PARAMS = ("log_mdot", "r_out_au")
 # Datasets remade with 4x Hyperion's packets per Lucy iteration (session 15: experiments/othercode_data.py
-# cases G and H; experiments/othercode_packets.py): the originals' under-sampled interiors read up to
+# cases G, H and I; experiments/othercode_packets.py): the originals' under-sampled interiors read up to
 # 1.5x cold, so where the remake is committed it replaces the original in the calibration (the
 # originals' runs stay in othercode_cli.json and othercode_discrepancy.json for the record)
-SUPERSEDED_BY = {"F": "G", "E": "H"}
+SUPERSEDED_BY = {"F": "G", "E": "H", "D": "I"}
 
 
 def superseded(cases) -> set:

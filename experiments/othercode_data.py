@@ -107,6 +107,10 @@ CASES = {
     "H": dict(mdot_msun_yr=5e-8, r_out_au=80.0, m=8, heating="star", freq_ghz=230.0, array="alma.cycle4.5.cfg",
               time_s=1800.0, integration_s=60.0, dpc=140.0, n_photons=16_000_000, n_iter=2, n_ray=10_000_000,
               n_mpi=2, initial_temperature_from="E"),
+    # Case D (the hall2016 preset in C's scene) remade the same way.
+    "I": dict(mdot_msun_yr=1e-7, r_out_au=60.0, m=6, heating="star", freq_ghz=345.0, array="alma.cycle4.4.cfg",
+              time_s=1200.0, integration_s=60.0, dpc=140.0, n_photons=16_000_000, n_iter=2, n_ray=10_000_000,
+              n_mpi=2, preset="hall2016", initial_temperature_from="D"),
 }
 # Hyperion's run settings (not the density's): taken from CASES as it is now by steps hyperion and pack
 RUN_SETTINGS = ("n_photons", "n_iter", "mrw_gamma", "max_interactions", "n_mpi", "star_energy_from",

@@ -1,6 +1,6 @@
 """Is the other code's data converged in packets? (issue 16; docs/fit.md, "Case G".) Two packs
 of the same disc, grid, dust and scene that differ only in Hyperion's Monte Carlo sampling
-(default: cases F and E, 4e6 packets x 6 Lucy iterations, against their remakes G and H, 1.6e7 x 2
+(default: cases F, E and D, 4e6 packets x 6 Lucy iterations, against their remakes G, H and I, 1.6e7 x 2
 started from the original's temperatures), compared as the fit sees them:
 
   sky      azimuthal-mean I(R) of the sky models (sky.fits, before CASA) and their fluxes
@@ -8,7 +8,7 @@ started from the original's temperatures), compared as the fit sees them:
   full     sgdisc's full model at the truth (experiments/othercode_bias.json, "full_truth", made on
            the first case): its I(R) over each pack's, i.e. the brightness error the fit carries
 
-    python3 experiments/othercode_packets.py [--pairs F:G E:H]
+    python3 experiments/othercode_packets.py [--pairs F:G E:H D:I]
 
 Prints the tables, writes experiments/othercode_packets.json and figures/othercode_packets.png.
 """
@@ -55,7 +55,7 @@ def compare(cases) -> dict:
     ann_a, ann_b = radial_profile(ia, pa, np.array(ANNULI_AU)), radial_profile(ib, pb, np.array(ANNULI_AU))
     za, zb = (np.load(DATA / f"case_{c}" / "temperature.npz") for c in cases)
     out = dict(cases=list(cases), flux_jy={a: float(ia.sum()), b: float(ib.sum())},
-               hyperion={c: {k: t["hyperion"][k] for k in ("n_photons_per_iteration", "n_lucy_iterations_run",
+               hyperion={c: {k: t["hyperion"].get(k) for k in ("n_photons_per_iteration", "n_lucy_iterations_run",
                                                           "last_two_iterations", "n_cells_unreached_filled",
                                                           "n_cells_with_dust", "n_packets_killed_max_interactions",
                                                           "t_mc_s")}
@@ -89,7 +89,7 @@ def report(r) -> None:
     for c in (a, b):
         h = r["hyperion"][c]
         lt = h["last_two_iterations"] or {}
-        print(f"  {c}: {h['n_photons_per_iteration']:.2g} packets x {h['n_lucy_iterations_run']} iterations, "
+        print(f"  {c}: {h['n_photons_per_iteration']:.2g} packets x {h['n_lucy_iterations_run'] or 'n/a'} iterations, "
               f"{h['n_cells_unreached_filled']} of {h['n_cells_with_dust']} dusty cells unreached, "
               f"last-two-iteration |dT|/T median {lt.get('median_abs_rel_change', float('nan')):.3f} "
               f"p90 {lt.get('p90_abs_rel_change', float('nan')):.3f}, MC {h['t_mc_s']:.0f} s")
@@ -112,7 +112,7 @@ def report(r) -> None:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--pairs", nargs="+", default=["F:G", "E:H"], help="original:remake")
+    ap.add_argument("--pairs", nargs="+", default=["F:G", "E:H", "D:I"], help="original:remake")
     res = {}
     for pair in ap.parse_args(argv).pairs:
         r = compare(pair.split(":"))

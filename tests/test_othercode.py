@@ -45,7 +45,7 @@ def _problem(d, truth, free, preset="physical", n_sub=3):
     return fit.FitProblem(model, data, free=tuple(free), init=init, specs=specs), data
 
 
-@pytest.mark.parametrize("case", ["A", "C", "D", "E", "F", "G", "H"])
+@pytest.mark.parametrize("case", ["A", "C", "D", "E", "F", "G", "H", "I"])
 def test_casa_uvfits_of_the_hyperion_disc_reads_with_casa_noise(case):
     """The CASA export reads as sgdisc visibilities: the frequency and row count of truth.json,
     per-visibility sigma equal to CASA's SIGMA column (the radiometer noise of tsys-atm), and the
@@ -105,9 +105,9 @@ def test_hall2016_cases_are_their_twins_scene_with_the_hall2016_density(case, tw
     assert abs(truth["dust"]["mass_msun"] / tc["dust"]["mass_msun"] - 1.0) > 0.05
 
 
-@pytest.mark.parametrize("case, original", [("G", "F"), ("H", "E")])
+@pytest.mark.parametrize("case, original", [("G", "F"), ("H", "E"), ("I", "D")])
 def test_remade_cases_are_their_originals_disc_with_more_packets(case, original):
-    """Cases G and H are F and E remade (session 15) with only Hyperion's sampling changed: the
+    """Cases G, H and I are F, E and D remade (session 15) with only Hyperion's sampling changed: the
     same truth, scene, grid, density (T(r, theta) on the same walls, the same dust mass) and CASA
     settings; 4x the packets per Lucy iteration (two iterations from the original's temperatures);
     and fewer unreached dusty cells. The remake's interior is warmer where the original left cells
