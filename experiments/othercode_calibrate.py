@@ -38,10 +38,13 @@ TARGET = ROOT / "sgdisc" / "data" / "fit" / "model_discrepancy.json"
 DISC = ROOT / "experiments" / "othercode_discrepancy.json"
 PARAMS = ("log_mdot", "r_out_au")
 # Datasets remade with 4x Hyperion's packets per Lucy iteration (session 15: experiments/othercode_data.py
-# cases G, H and I; experiments/othercode_packets.py): the originals' under-sampled interiors read up to
-# 1.5x cold, so where the remake is committed it replaces the original in the calibration (the
+# REMADE_FROM; experiments/othercode_packets.py): the originals' under-sampled interiors read up to
+# 1.6x cold, so where the remake is committed it replaces the original in the calibration (the
 # originals' runs stay in othercode_cli.json and othercode_discrepancy.json for the record)
-SUPERSEDED_BY = {"F": "G", "E": "H", "D": "I"}
+sys.path.insert(0, str(ROOT / "experiments"))
+from othercode_data import REMADE_FROM  # noqa: E402
+
+SUPERSEDED_BY = {old: new for new, old in REMADE_FROM.items()}
 
 
 def superseded(cases) -> set:

@@ -94,24 +94,17 @@ CASES = {
     "F": dict(mdot_msun_yr=5e-8, r_out_au=80.0, m=8, heating="star", freq_ghz=230.0, array="alma.cycle4.5.cfg",
               time_s=1800.0, integration_s=60.0, dpc=140.0, n_photons=4_000_000, n_iter=6, n_ray=10_000_000,
               n_mpi=2, preset="hall2016"),
-    # Case F remade with 4x the packets per Lucy iteration (session 15; docs/fit.md, "Case G"):
-    # F's last iteration left 21 % of its dusty cells unreached and changed by 0.96 at the 90th
-    # percentile, so whether its interior (and the hall2016 fits' +0.19-0.22 dex) is converged is
-    # tested here. Two iterations of 1.6e7 packets, starting from F's temperatures (the azimuthal
-    # mean T(r, theta) of its pack, as Hyperion's initial specific energy): the same density, grid,
-    # dust, walk and scene, so G - F is the Monte Carlo's sampling alone.
-    "G": dict(mdot_msun_yr=5e-8, r_out_au=80.0, m=8, heating="star", freq_ghz=230.0, array="alma.cycle4.5.cfg",
-              time_s=1800.0, integration_s=60.0, dpc=140.0, n_photons=16_000_000, n_iter=2, n_ray=10_000_000,
-              n_mpi=2, preset="hall2016", initial_temperature_from="F"),
-    # Case E (the physical preset's density in the same scene) remade the same way.
-    "H": dict(mdot_msun_yr=5e-8, r_out_au=80.0, m=8, heating="star", freq_ghz=230.0, array="alma.cycle4.5.cfg",
-              time_s=1800.0, integration_s=60.0, dpc=140.0, n_photons=16_000_000, n_iter=2, n_ray=10_000_000,
-              n_mpi=2, initial_temperature_from="E"),
-    # Case D (the hall2016 preset in C's scene) remade the same way.
-    "I": dict(mdot_msun_yr=1e-7, r_out_au=60.0, m=6, heating="star", freq_ghz=345.0, array="alma.cycle4.4.cfg",
-              time_s=1200.0, integration_s=60.0, dpc=140.0, n_photons=16_000_000, n_iter=2, n_ray=10_000_000,
-              n_mpi=2, preset="hall2016", initial_temperature_from="D"),
 }
+# Cases remade with 4x the packets per Lucy iteration (session 15; docs/fit.md, "The data remade"):
+# F's last iteration left 21 % of its dusty cells unreached and changed by 0.96 at the 90th
+# percentile, so whether its interior (and the hall2016 fits' +0.19-0.22 dex) was converged is
+# tested by remaking it, and E and D the same way. Two iterations of 1.6e7 packets, the first
+# started from the original's temperatures (the azimuthal mean T(r, theta) of its pack, as
+# Hyperion's initial specific energy): the same density, grid, dust, walk and scene, so the
+# remake minus the original is the Monte Carlo's sampling alone.
+REMADE_FROM = {"G": "F", "H": "E", "I": "D"}
+for _new, _old in REMADE_FROM.items():
+    CASES[_new] = dict(CASES[_old], n_photons=16_000_000, n_iter=2, n_mpi=2, initial_temperature_from=_old)
 # Hyperion's run settings (not the density's): taken from CASES as it is now by steps hyperion and pack
 RUN_SETTINGS = ("n_photons", "n_iter", "mrw_gamma", "max_interactions", "n_mpi", "star_energy_from",
                 "initial_temperature_from")
