@@ -98,13 +98,16 @@ CASES = {
 # Cases remade with 4x the packets per Lucy iteration (session 15; docs/fit.md, "The data remade"):
 # F's last iteration left 21 % of its dusty cells unreached and changed by 0.96 at the 90th
 # percentile, so whether its interior (and the hall2016 fits' +0.19-0.22 dex) was converged is
-# tested by remaking it, and E and D the same way. Two iterations of 1.6e7 packets, the first
+# tested by remaking it, and E and D the same way. Two iterations of 4x the packets (1.6e7), the first
 # started from the original's temperatures (the azimuthal mean T(r, theta) of its pack, as
 # Hyperion's initial specific energy): the same density, grid, dust, walk and scene, so the
 # remake minus the original is the Monte Carlo's sampling alone.
-REMADE_FROM = {"G": "F", "H": "E", "I": "D"}
+# Session 16: A and C, the last originals (2e6 x 10 and 4e6 x 6 packets; 128 000 and 68 100 dusty
+# cells unreached), remade the same way as J and K.
+REMADE_FROM = {"G": "F", "H": "E", "I": "D", "J": "A", "K": "C"}
 for _new, _old in REMADE_FROM.items():
-    CASES[_new] = dict(CASES[_old], n_photons=16_000_000, n_iter=2, n_mpi=2, initial_temperature_from=_old)
+    CASES[_new] = dict(CASES[_old], n_photons=4 * CASES[_old]["n_photons"], n_iter=2, n_mpi=2,
+                       initial_temperature_from=_old)
 # Hyperion's run settings (not the density's): taken from CASES as it is now by steps hyperion and pack
 RUN_SETTINGS = ("n_photons", "n_iter", "mrw_gamma", "max_interactions", "n_mpi", "star_energy_from",
                 "initial_temperature_from")
@@ -286,7 +289,7 @@ def _initial_specific_energy(case: str, d: dict, dust_file) -> np.ndarray:
     from hyperion.dust import SphericalDust
 
     z = np.load(PACK / f"case_{case}" / "temperature.npz")
-    if not (np.allclose(z["r_walls_au"] * AU, d["r_walls"], rtol=1e-12) and np.array_equal(z["theta_walls"], d["theta_walls"])):
+    if not (np.allclose(z["r_walls_au"] * AU, d["r_walls"], rtol=1e-12) and np.allclose(z["theta_walls"], d["theta_walls"], rtol=0, atol=1e-12)):
         raise ValueError(f"initial_temperature_from = {case!r}: its pack has other r or theta walls")
     dust = SphericalDust(str(dust_file))
     t = np.broadcast_to(z["t_r_theta_k"][:, :, None], d["rho_dust"].shape)

@@ -184,15 +184,18 @@ def main(argv=None):
     a = ap.parse_args(argv)
     res = json.loads(OUT.read_text()) if OUT.exists() else {}
     # the other datasets' measured ratio profiles, from this script's previous run (run it twice)
-    ratios = {}
-    for k, v in res.items():
-        if "ratio_profile" in v:
-            r, q = np.array(v["ratio_profile"]["r_au"]), np.array(v["ratio_profile"]["ratio"])
-            keep = r <= 0.9 * json.loads((DATA / f"case_{k}" / "truth.json").read_text())["r_out_au"]
-            ratios[k] = (r[keep], q[keep])
+    # (a case run here adds its own for the cases after it)
+    def ratio_of(k, v):
+        r, q = np.array(v["ratio_profile"]["r_au"]), np.array(v["ratio_profile"]["ratio"])
+        keep = r <= 0.9 * json.loads((DATA / f"case_{k}" / "truth.json").read_text())["r_out_au"]
+        return r[keep], q[keep]
+
+    ratios = {k: ratio_of(k, v) for k, v in res.items() if "ratio_profile" in v}
     for case in a.cases:
         r = run_case(case, a.packets, ratios)
         res[case] = r
+        if "ratio_profile" in r:
+            ratios[case] = ratio_of(case, r)
         OUT.write_text(json.dumps(res, indent=1))
         s = r["sigma_cross"]
         print(f"case {case} ({r['preset']}): log Mdot - truth: loop {r['loop_residual']['dlog_mdot']:+.3f}, "

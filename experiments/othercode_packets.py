@@ -1,14 +1,14 @@
 """Is the other code's data converged in packets? (issue 16; docs/fit.md, "Case G".) Two packs
 of the same disc, grid, dust and scene that differ only in Hyperion's Monte Carlo sampling
-(default: cases F, E and D, 4e6 packets x 6 Lucy iterations, against their remakes G, H and I, 1.6e7 x 2
-started from the original's temperatures), compared as the fit sees them:
+(default: cases F, E, D, A and C against their remakes G, H, I, J and K: 4x the original's packets
+per Lucy iteration, 2 iterations started from the original's temperatures), compared as the fit sees them:
 
   sky      azimuthal-mean I(R) of the sky models (sky.fits, before CASA) and their fluxes
   T        Hyperion's T(r, theta) (temperature.npz): midplane and mass-weighted column per radius
   full     sgdisc's full model at the truth (experiments/othercode_bias.json, "full_truth", made on
            the first case): its I(R) over each pack's, i.e. the brightness error the fit carries
 
-    python3 experiments/othercode_packets.py [--pairs F:G E:H D:I]
+    python3 experiments/othercode_packets.py [--pairs F:G E:H D:I A:J C:K]
 
 Prints the tables, writes experiments/othercode_packets.json and figures/othercode_packets.png.
 """
@@ -112,7 +112,7 @@ def report(r) -> None:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--pairs", nargs="+", default=["F:G", "E:H", "D:I"], help="original:remake")
+    ap.add_argument("--pairs", nargs="+", default=["F:G", "E:H", "D:I", "A:J", "C:K"], help="original:remake")
     res = {}
     for pair in ap.parse_args(argv).pairs:
         r = compare(pair.split(":"))

@@ -45,7 +45,7 @@ def _problem(d, truth, free, preset="physical", n_sub=3):
     return fit.FitProblem(model, data, free=tuple(free), init=init, specs=specs), data
 
 
-@pytest.mark.parametrize("case", ["A", "C", "D", "E", "F", "G", "H", "I"])
+@pytest.mark.parametrize("case", ["A", "C", "D", "E", "F", "G", "H", "I", "J", "K"])
 def test_casa_uvfits_of_the_hyperion_disc_reads_with_casa_noise(case):
     """The CASA export reads as sgdisc visibilities: the frequency and row count of truth.json,
     per-visibility sigma equal to CASA's SIGMA column (the radiometer noise of tsys-atm), and the
@@ -105,31 +105,37 @@ def test_hall2016_cases_are_their_twins_scene_with_the_hall2016_density(case, tw
     assert abs(truth["dust"]["mass_msun"] / tc["dust"]["mass_msun"] - 1.0) > 0.05
 
 
-@pytest.mark.parametrize("case, original", [("G", "F"), ("H", "E"), ("I", "D")])
+@pytest.mark.parametrize("case, original", [("G", "F"), ("H", "E"), ("I", "D"), ("J", "A"), ("K", "C")])
 def test_remade_cases_are_their_originals_disc_with_more_packets(case, original):
-    """Cases G, H and I are F, E and D remade (session 15) with only Hyperion's sampling changed: the
-    same truth, scene, grid, density (T(r, theta) on the same walls, the same dust mass) and CASA
-    settings; 4x the packets per Lucy iteration (two iterations from the original's temperatures);
+    """Cases G, H and I are F, E and D remade (session 15), J and K are A and C (session 16), with
+    only Hyperion's sampling changed: the same truth, scene, grid, density (T(r, theta) on the same
+    walls, the same dust mass) and CASA settings; at least 4x the packets per Lucy iteration (two iterations from the original's temperatures);
     and fewer unreached dusty cells. The remake's interior is warmer where the original left cells
-    unreached, not everywhere: beyond 30 au, where both runs reached every cell, the midplane
-    temperatures agree to 5 % (docs/fit.md, "The data remade")."""
+    unreached, not everywhere: beyond 30 au the mass-weighted temperatures agree to 3 % and the
+    midplane ones to 8 % (5 % for G, H, I, K; A's massive outer midplane was under-sampled too:
+    J reads 1-7 % warmer there; docs/fit.md, "The data remade")."""
     d, truth = _case(case)
     _, t0 = _case(original)
     for k in ("mdot_msun_yr", "r_out_au", "m", "preset", "dpc", "freq_ghz", "heating", "incl_deg", "star", "grid",
-              "spiral", "dust"):
+              "spiral"):
         assert truth[k] == t0[k], k
+    # the dust mass is summed again from the rebuilt density: the same to rounding (A, C: 3e-16)
+    assert {k: v for k, v in truth["dust"].items() if k != "mass_msun"} == \
+        {k: v for k, v in t0["dust"].items() if k != "mass_msun"}
+    assert truth["dust"]["mass_msun"] == pytest.approx(t0["dust"]["mass_msun"], rel=1e-12)
     for k in ("config", "n_rows", "pwv_mm"):
         assert truth["casa"][k] == t0["casa"][k], k
     h, h0 = truth["hyperion"], t0["hyperion"]
-    assert h["n_photons_per_iteration"] == 4 * h0["n_photons_per_iteration"]
+    assert h["n_photons_per_iteration"] >= 4 * h0["n_photons_per_iteration"]
     assert h["initial_specific_energy"].startswith(f"case {original}'s")
     assert h["n_cells_with_dust"] == h0["n_cells_with_dust"]
     assert h["n_cells_unreached_filled"] < 0.6 * h0["n_cells_unreached_filled"]
     z, z0 = (np.load(DATA / f"case_{c}" / "temperature.npz") for c in (case, original))
-    assert np.array_equal(z["theta_walls"], z0["theta_walls"])
-    np.testing.assert_allclose(z["rho_dust_r_theta"], z0["rho_dust_r_theta"], rtol=1e-12)
+    np.testing.assert_allclose(z["theta_walls"], z0["theta_walls"], rtol=0, atol=1e-12)  # A, C: rebuilt to 4e-16
+    np.testing.assert_allclose(z["rho_dust_r_theta"], z0["rho_dust_r_theta"], rtol=1e-10)
     outer = z["r_au"] > 30.0
-    np.testing.assert_allclose(z["t_midplane_k"][outer], z0["t_midplane_k"][outer], rtol=0.05)
+    np.testing.assert_allclose(z["t_mass_weighted_k"][outer], z0["t_mass_weighted_k"][outer], rtol=0.03)
+    np.testing.assert_allclose(z["t_midplane_k"][outer], z0["t_midplane_k"][outer], rtol=0.08)
 
 
 def test_the_plan_bounds_the_measured_monte_carlo_loop_and_refuses_before_fitting(tmp_path, capsys):

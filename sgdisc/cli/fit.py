@@ -51,11 +51,11 @@ FIT_KEYS = ("free", "m", "n_starts", "solver", "max_steps", "hessian", "seed", "
             "mc_accretion_heating", "preset_systematic")
 
 
-# what experiments/othercode_cli.py measured on data made by other codes (docs/fit.md; session 12: the
-# thin fits and the preset refits of cases A, C, D)
+# what experiments/othercode_cli.py measured on data made by other codes (docs/fit.md; session 16: the
+# calibration set G, H, I, J, K, the thin fits, the loops and the preset refits)
 SYSTEMATICS_NOTE = ("On data from other codes (Hyperion + CASA) the thin model alone missed log Mdot by "
-                    "0.06-0.17 dex, the Monte Carlo loop by 0.01-0.22 dex (its radiative transfer against the other "
-                    "code's), and the preset shifted it by 0.2-1.4 dex, while R_out stayed within 10 %: fit with [fit] "
+                    "0.003-0.18 dex, the Monte Carlo loop by 0.02-0.09 dex (its radiative transfer against the other "
+                    "code's), and the preset shifted it by 0.3-1.3 dex, while R_out stayed within 3 %: fit with [fit] "
                     "temperature = \"monte-carlo\" for an error budget that includes the first, and quote the "
                     "preset's shift (preset_systematic = true) and the loop's radiative-transfer systematic "
                     "(docs/fit.md, 'Data sgdisc did not make').")
