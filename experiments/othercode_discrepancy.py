@@ -183,8 +183,8 @@ def main(argv=None):
     ap.add_argument("--packets", type=int, default=100_000)
     a = ap.parse_args(argv)
     res = json.loads(OUT.read_text()) if OUT.exists() else {}
-    # the other datasets' measured ratio profiles, from this script's previous run (run it twice)
-    # (a case run here adds its own for the cases after it)
+    # the other datasets' measured ratio profiles: those on file, and each case run here for the
+    # cases after it (a case run before a new one gets its pattern on the next run)
     def ratio_of(k, v):
         r, q = np.array(v["ratio_profile"]["r_au"]), np.array(v["ratio_profile"]["ratio"])
         keep = r <= 0.9 * json.loads((DATA / f"case_{k}" / "truth.json").read_text())["r_out_au"]

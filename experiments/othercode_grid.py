@@ -38,10 +38,8 @@ def mass_weighted_t(grid, rho, temperature, edges_au) -> np.ndarray:
     """Sum(rho T V) / sum(rho V) over the cells whose centre's cylindrical radius is in each band."""
     from sgdisc import constants as const
 
-    rw, tw, pw = (np.asarray(x) for x in (grid.r_walls, grid.theta_walls, grid.phi_walls))
-    vol = ((rw[1:] ** 3 - rw[:-1] ** 3)[:, None, None] / 3 * (np.cos(tw[:-1]) - np.cos(tw[1:]))[None, :, None]
-           * np.diff(pw)[None, None, :])
-    rc, tc = np.sqrt(rw[1:] * rw[:-1]), 0.5 * (tw[1:] + tw[:-1])
+    vol = grid.volumes
+    rc, tc = grid.r_centres, grid.theta_centres
     big_r = np.broadcast_to((rc[:, None] * np.sin(tc)[None, :] / const.AU)[:, :, None], vol.shape).ravel()
     w = (rho * vol).ravel()
     num = np.histogram(big_r, edges_au, weights=w * temperature.ravel())[0]
